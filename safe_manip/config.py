@@ -75,6 +75,14 @@ class ControllerConfig:
         estimator_lag: span of the pose and wrench increments the RLS fits [s].
         estimator_warmup: RLS updates [s of ticks] before the estimate is used; until then
             the robot holds in place and excites.
+        change_threshold: fraction ρ of the recent wrench changes the RLS estimate may fail
+            to predict before a change of the environment is declared (then the covariance is
+            reset and the robot re-identifies K in place), in (0, inf); ``inf`` disables it.
+        estimator_settle: how long [s of updates] the robot slows down and excites after a
+            detected change.
+        explore_speed: fraction of the speed bounds the nominal motion keeps meanwhile, in
+            [0, 1]: enough to leave the boundary (where the excitation would straddle both
+            regions), slow enough for the excitation to dominate the increments.
         wrench_filter_window: length of the sensor's moving-average filter [samples]; the
             estimator filters poses alike and the controller corrects the wrench's lag.
         excitation: excitation generator: ``"multisine"``, ``"prbs"``, ``"axis"`` or ``"none"``.
@@ -115,11 +123,14 @@ class ControllerConfig:
     estimator_projection: str = "none"
     forgetting: float = 0.998
     estimator_lag: float = 0.02
-    estimator_warmup: float = 1.5
+    estimator_warmup: float = 1.0
+    change_threshold: float = 0.2
+    estimator_settle: float = 0.8
+    explore_speed: float = 0.1
     wrench_filter_window: int = 1
     excitation: str = "multisine"
-    excitation_amplitude: float = 5e-4
-    excitation_rotation: float = 0.01
+    excitation_amplitude: float = 3e-4
+    excitation_rotation: float = 0.012
     excitation_floor: float = 0.5
     classify_period: float = 0.05
     max_wrench_jump: float = 2.0
@@ -150,6 +161,9 @@ class ControllerConfig:
         _check_range(self, "forgetting", 0.0, 1.0, low_open=True)
         _check_range(self, "estimator_lag", 0.0, 1.0, low_open=True)
         _check_range(self, "estimator_warmup", 0.0, math.inf, low_open=True, high_open=True)
+        _check_range(self, "change_threshold", 0.0, math.inf, low_open=True)
+        _check_range(self, "estimator_settle", 0.0, math.inf, high_open=True)
+        _check_range(self, "explore_speed", 0.0, 1.0)
         _check_range(self, "excitation_amplitude", 0.0, 0.01, low_open=True)
         _check_range(self, "excitation_rotation", 0.0, 0.2, low_open=True)
         _check_range(self, "excitation_floor", 0.0, 1.0)

@@ -18,6 +18,13 @@ from .exceptions import InvalidArgumentError
 from .exploration import Excitation, adaptive_scale, make_excitation
 from .spatial import stiffness_alpha, weighted_wrench_norm
 
+#: Time constant [s] of the running fit ρ of the RLS estimate (change detection).
+FIT_TIME_CONSTANT = 0.05
+#: A change needs a residual this many times the sensor noise's power (besides ρ).
+NOISE_FACTOR = 10.0
+#: A residual more than this many times the change K̂ predicts (plus noise) is not fitted.
+GATE = 5.0
+
 
 def stiffness_error(estimate: np.ndarray, true: np.ndarray) -> float:
     """Relative error ‖D(K̂ − K)D‖_F / ‖D K D‖_F of a stiffness estimate.
@@ -69,6 +76,20 @@ class StiffnessEstimator(abc.ABC):
     def uncertainty(self) -> float:
         """Relative uncertainty of :attr:`stiffness` (≈ expected relative error); 0 if unknown."""
         return 0.0
+
+    @property
+    def exploring(self) -> bool:
+        """Whether the estimator asks the robot to hold its nominal motion and excite.
+
+        True after a change of the environment was detected, until the estimate has settled
+        again (the controller keeps the wrench limit and the excitation, but not the task).
+        """
+        return False
+
+    @property
+    def settled(self) -> bool:
+        """Whether :attr:`stiffness` is a settled estimate of the local K (worth classifying)."""
+        return self.ready
 
     def excitation_twist(self, limit_gap: float) -> np.ndarray:
         """Excitation to superpose this tick (6,), given the margin h(w_e) [N] (default none)."""
@@ -230,10 +251,27 @@ class RecursiveLeastSquares(StiffnessEstimator):
     :meth:`probe_twist` returns the excitation alone (hold in place and excite), scaled down near
     the wrench limit.
 
+    **Change detection** (a new stiffness region, Algorithm 2). Each increment is first
+    predicted with the current estimate; ρ, the ratio of the running mean squares of the
+    α-weighted prediction residual and of the α-weighted wrench increment (over ~50 ms), is the
+    fraction of the wrench changes the model fails to explain: ~0.01 (sensor noise) while the
+    estimate fits, 0.3–0.7 after the gripper enters a region with another constraint. A change
+    is declared when ρ exceeds ``change_threshold`` and the residual is also well above the
+    sensor's noise (its slow running mean while the estimate fits) — where the excitation is
+    scaled down near the limit the increments are pure noise and ρ alone means nothing. Then
+    the covariance is reset (P = p₀I, so new data outweigh the old region's) at once — K̂ must
+    follow the new region for the limit's sake — and again once the increments that straddle
+    the change (the filter's window plus the lag) have passed, and the estimator is
+    :attr:`exploring` for ``estimator_settle`` seconds of updates: meanwhile the controller
+    slows the nominal motion to ``explore_speed`` of its bounds, so that the excitation
+    dominates the increments and K is re-identified just inside the new region (moving on at
+    full speed would cross a 15 mm region in 0.3 s, before any estimate could settle).
+
     Args:
         config: controller settings: ``dt``, ``forgetting`` λ, ``estimator_lag`` [s],
             ``estimator_warmup`` [s], ``wrench_filter_window`` [samples], the excitation
-            amplitudes, ``w_max`` and ``safety_margin``.
+            amplitudes, ``w_max``, ``safety_margin``, ``change_threshold`` and
+            ``estimator_settle`` [s].
         projection: ``"none"`` (the general, possibly asymmetric K̂), ``"symmetric"`` or
             ``"psd"`` (symmetric positive-semidefinite part).
         alpha: length scale [m/rad] for weighing moments before K is known.
@@ -254,6 +292,18 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._lambda = config.forgetting
         self._lag = max(1, round(config.estimator_lag / config.dt))
         self._warmup = max(1, round(config.estimator_warmup / config.dt))
+        self._settle = max(1, round(config.estimator_settle / config.dt))
+        self._change_threshold = config.change_threshold
+        self._fit_rate = min(1.0, config.dt / FIT_TIME_CONSTANT)
+        self._residual_power = 0.0  # running mean square of the weighted residual [N²]
+        self._signal_power = 0.0  # running mean square of the weighted increment [N²]
+        self._noise_power = 0.0  # slow running mean square of the residual while settled [N²]
+        self._explore_until = 0  # update count until which the estimator is exploring
+        self._flush_until = -1  # update count at which the increments after a change are clean
+        self._gated = 0  # consecutive increments skipped as a step of the wrench
+        # Increments that mix both sides of a change: the sensor filter's window plus the lag.
+        self._flush = config.wrench_filter_window + self._lag
+        self.changes = 0  #: changes of the environment detected so far
         self._scale = 1.0 / np.array(
             [config.excitation_amplitude] * 3 + [config.excitation_rotation] * 3
         )
@@ -282,6 +332,20 @@ class RecursiveLeastSquares(StiffnessEstimator):
         return self._K
 
     @property
+    def exploring(self) -> bool:
+        return self._updates < self._explore_until
+
+    @property
+    def settled(self) -> bool:
+        # the second half of an exploration: the straddling data are out and K̂ has converged
+        return self.ready and self._updates >= self._explore_until - self._settle // 2
+
+    @property
+    def misfit(self) -> float:
+        """ρ: fraction of the recent wrench changes the estimate fails to predict, in [0, ~1]."""
+        return self._residual_power / max(self._signal_power, 1e-300)
+
+    @property
     def uncertainty(self) -> float:
         size = float(np.linalg.norm(self._theta))
         if size <= 1e-12:
@@ -293,7 +357,7 @@ class RecursiveLeastSquares(StiffnessEstimator):
         if self._excitation is None:
             return np.zeros(6)
         band = 0.2 * self._config.w_max
-        uncertainty = self.uncertainty if self.ready else 1.0
+        uncertainty = self.uncertainty if self.ready and not self.exploring else 1.0
         scale = adaptive_scale(limit_gap, band, uncertainty, self._config.excitation_floor)
         return scale * self._excitation.twist(self._tick)
 
@@ -316,9 +380,13 @@ class RecursiveLeastSquares(StiffnessEstimator):
         y = -(wrench - old_wrench)  # y = K x_physical = (K S⁻¹) x
         if float(x @ x) < 1e-6:  # no information in this increment: do not wind up P
             return
+        residual = y - x @ self._theta
+        if self._detect_change(y, residual):
+            return  # a step of the wrench, not a stiffness: nothing to fit
+        if self._updates == self._flush_until:  # the data that straddled the change are out
+            self._P = self._p0 * np.eye(6)
         Px = self._P @ x
         gain = Px / (self._lambda + float(x @ Px))
-        residual = y - x @ self._theta
         self._theta += np.outer(gain, residual)
         self._P = (self._P - np.outer(gain, Px)) / self._lambda
         self._P = 0.5 * (self._P + self._P.T)
@@ -335,6 +403,54 @@ class RecursiveLeastSquares(StiffnessEstimator):
             values, vectors = np.linalg.eigh(sym)
             K = (vectors * np.clip(values, 0.0, None)) @ vectors.T
         self._K = K
+
+    def _detect_change(self, increment: np.ndarray, residual: np.ndarray) -> bool:
+        """Track ρ; on a change, reset the covariance and explore (see the class docstring).
+
+        Returns whether to skip the increment: a residual more than ``GATE`` times the change
+        K̂ predicts (plus noise) is not fitted. It is the onset of a step of the wrench itself
+        (a contact made with preload, a spring snapping in) passing through the filter, or a
+        far stiffer environment; fitted, a step made K̂ ~30 000 N/m and a robot holding still
+        never corrected it. Either way the estimator starts exploring (the robot slows down)
+        at once. A step leaves the increments after the filter's window plus the lag; if
+        they stay that large longer, the environment really is that much stiffer, and they
+        are fitted from then on (after the covariance reset that ends the flush).
+        """
+        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
+        inv = 1.0 / (alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha) ** 2
+        rate = self._fit_rate
+        power = float(residual[:3] @ residual[:3] + inv * (residual[3:] @ residual[3:]))
+        signal = float(increment[:3] @ increment[:3] + inv * (increment[3:] @ increment[3:]))
+        predicted = increment - residual
+        expected = float(predicted[:3] @ predicted[:3] + inv * (predicted[3:] @ predicted[3:]))
+        if self.ready and power > GATE**2 * (expected + self._noise_power):
+            self._gated += 1
+            if self._gated == 1 and not self.exploring:
+                self._start_exploring()  # something K̂ cannot explain: slow down at once
+            if self._gated <= self._flush:
+                return True
+        else:
+            self._gated = 0
+        self._residual_power += rate * (power - self._residual_power)
+        self._signal_power += rate * (signal - self._signal_power)
+        misfit = self.misfit
+        if not self.ready or self.exploring:
+            if self._updates > self._explore_until - self._settle // 2:  # the 2nd half: fitting
+                self._noise_power += rate * (self._residual_power - self._noise_power)
+            return False
+        if misfit < 0.5 * self._change_threshold:
+            self._noise_power += 0.02 * rate * (self._residual_power - self._noise_power)
+        elif misfit > self._change_threshold and (
+            self._residual_power > NOISE_FACTOR * self._noise_power
+        ):
+            self._P = self._p0 * np.eye(6)  # adapt at once: the old K̂ no longer holds
+            self._start_exploring()
+        return False
+
+    def _start_exploring(self) -> None:
+        self._explore_until = self._updates + self._settle
+        self._flush_until = self._updates + self._flush
+        self.changes += 1
 
 
 def make_estimator(config: ControllerConfig) -> StiffnessEstimator:

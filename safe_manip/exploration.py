@@ -16,9 +16,13 @@ import numpy as np
 from ._validation import as_positive
 from .exceptions import InvalidArgumentError
 
-#: Distinct, non-harmonic frequencies [Hz] of the six axes of :class:`MultiSine`; below 2.5 Hz
-#: so that a 200-sample (0.2 s) moving-average sensor filter still passes most of the signal.
-MULTISINE_FREQUENCIES = (0.7, 0.9, 1.1, 1.3, 1.7, 2.1)
+#: Frequencies [Hz] of the axes (v_x, v_y, v_z, ω_x, ω_y, ω_z) of :class:`MultiSine`. Whole
+#: hertz, so the six sines are uncorrelated over any 1 s window (an estimate can settle in
+#: well under a second), and clear of the nulls of the paper's 200-sample (0.2 s) moving-average
+#: filter at multiples of 5 Hz. The filter attenuates pose and wrench alike, so it costs no
+#: signal-to-noise; what sets it is the displacement, hence the rotations, whose moments are
+#: the hardest to measure, get the low frequencies where 0.012 rad stays within 0.3 rad/s.
+MULTISINE_FREQUENCIES = (6.0, 7.0, 8.0, 2.0, 3.0, 4.0)
 
 
 class Excitation(abc.ABC):

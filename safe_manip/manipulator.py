@@ -48,6 +48,8 @@ class Status(enum.Enum):
     PROBING = "probing"  #: initial probe motion to estimate K (Algorithm 1's initialisation)
     NORMAL = "normal"  #: moving towards the goal, wrench limit not binding
     LIMIT_ACTIVE = "limit_active"  #: moving, the wrench limit binds
+    #: a change of the environment was detected: moving slowly, exciting to re-identify K
+    EXPLORING = "exploring"
     RECOVERING = "recovering"  #: measured wrench above the limit: moving to reduce it (slack)
     HOLD_BAD_MEASUREMENT = "hold_bad_measurement"  #: q or wrench was NaN/inf/wrong shape
     HOLD_SOLVER_FAILURE = "hold_solver_failure"  #: no usable QP answer: holding still
@@ -272,12 +274,15 @@ class SafeManipulator:
         alpha = self._alpha(K)
         w = self._lag.correct(w, K)  # the sensor filter's lag, undone with K̂
         self._ticks += 1
-        if self._ticks % self._classify_every == 0:  # Algorithm 2, decimated
+        # Algorithm 2, decimated; not while K̂ is being re-identified after a change (it is
+        # between two regions' stiffnesses then and would found a spurious region).
+        if self._ticks % self._classify_every == 0 and self.estimator.settled:
             self.atlas.update(pose, K, w)
         region = self.atlas.active
         constraint = region.constraint if region is not None else None
         w_lim = (1.0 - self.config.safety_margin) * self.config.w_max
         excitation = self.estimator.excitation_twist(w_lim - weighted_wrench_norm(w, alpha))
+        exploring = self.estimator.exploring
         tick = build_qp(
             pose,
             self.goal,
@@ -287,6 +292,7 @@ class SafeManipulator:
             alpha=alpha,
             stiffness_psd=self._psd_part(K),
             excitation=excitation,
+            speed_scale=self.config.explore_speed if exploring else 1.0,
         )
         ratio = weighted_wrench_norm(w, alpha) / self.config.w_max
         task_error = float(np.linalg.norm(task_weights(alpha) * tick.pose_error))
@@ -348,7 +354,7 @@ class SafeManipulator:
         elif limit_active or tick.limit_value < tol:
             status = Status.LIMIT_ACTIVE
         else:
-            status = Status.NORMAL
+            status = Status.EXPLORING if exploring else Status.NORMAL
         return StepResult(
             qdot,
             achieved,

@@ -114,6 +114,94 @@ def test_uncertainty_falls_as_the_estimate_improves():
     assert estimator.uncertainty < 0.5 * early
 
 
+def _excite(
+    estimator: RecursiveLeastSquares,
+    stiffness: np.ndarray,
+    ticks: int,
+    sensor: sm.ForceSensor | None = None,
+    offset: np.ndarray | None = None,
+    pose: pin.SE3 | None = None,
+) -> pin.SE3:
+    """Excite in place from ``pose`` against w = W0 + offset − K δξ, read through ``sensor``
+    (default: the noise of an ATI-class sensor after its 200-sample filter, without the lag)."""
+    rng = np.random.default_rng(0)
+    pose = pin.SE3.Identity() if pose is None else pose
+    for _ in range(ticks):
+        wrench = W0 - stiffness @ small_motion(pose, pin.SE3.Identity())
+        if offset is not None:
+            wrench = wrench + offset
+        if sensor is None:
+            wrench = wrench + rng.normal(0.0, [0.003] * 3 + [1.5e-4] * 3)
+        else:
+            wrench = sensor.measure(wrench)
+        if estimator.ready:
+            estimator.update(pose, wrench)
+            twist = estimator.excitation_twist(limit_gap=20.0)
+        else:
+            twist = estimator.probe_twist(pose, wrench)
+        pose = apply_twist(pose, twist, CONFIG.dt)
+    return pose
+
+
+def test_rls_detects_a_change_of_stiffness_and_reidentifies_it():
+    estimator = RecursiveLeastSquares(CONFIG)
+    pose = _excite(estimator, K_TRUE, 3000)
+    assert estimator.changes == 0  # noise alone is no change
+    assert estimator.misfit < 0.05
+    assert not estimator.exploring
+    assert estimator.settled
+    other = K_TRUE.copy()
+    other[:3, :3] = np.diag([100.0, 2000.0, 900.0])  # a new region: another constraint
+    pose = _excite(estimator, other, 50, pose=pose)
+    assert estimator.changes == 1
+    assert estimator.exploring
+    assert not estimator.settled
+    _excite(estimator, other, 800, pose=pose)
+    assert not estimator.exploring
+    assert estimator.settled
+    assert relative_error(estimator.stiffness, other) < 0.05, relative_error(
+        estimator.stiffness, other
+    )
+    assert estimator.changes == 1
+
+
+def test_a_wrench_step_is_not_taken_for_a_stiffness():
+    """A 20 N step of the wrench at the same K (a preloaded contact snapping in), read through
+    the 200-sample filter: 220 ticks of increments that no motion explains, which are skipped
+    rather than fitted (fitted, they made K̂ ~30 000 N/m and the robot held for good)."""
+    config = CONFIG.replace(wrench_filter_window=200)
+    sensor = sm.ForceSensor(
+        sm.SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=200), seed=1
+    )
+    estimator = RecursiveLeastSquares(config)
+    pose = _excite(estimator, K_TRUE, 3000, sensor)
+    assert relative_error(estimator.stiffness, K_TRUE) < 0.05
+    step = np.array([20.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    peak = 0.0
+    for _ in range(10):
+        pose = _excite(estimator, K_TRUE, 50, sensor, offset=step, pose=pose)
+        peak = max(peak, relative_error(estimator.stiffness, K_TRUE))
+    assert peak < 0.2, peak
+
+
+def test_a_much_stiffer_environment_is_learnt_after_the_gate():
+    """A 30× stiffer K at a continuous wrench (contact with a stiff body): its increments are
+    first gated as a step, then, persisting, fitted — within the gate plus the settling time."""
+    estimator = RecursiveLeastSquares(CONFIG)
+    pose = _excite(estimator, K_TRUE, 3000)
+    _excite(estimator, 30.0 * K_TRUE, 1200, pose=pose)
+    assert estimator.changes == 1
+    assert relative_error(estimator.stiffness, 30.0 * K_TRUE) < 0.05
+
+
+def test_rls_change_detection_can_be_disabled():
+    estimator = RecursiveLeastSquares(CONFIG.replace(change_threshold=np.inf))
+    pose = _excite(estimator, K_TRUE, 2000)
+    _excite(estimator, 3.0 * K_TRUE, 500, pose=pose)
+    assert estimator.changes == 0
+    assert not estimator.exploring
+
+
 def test_lag_compensation_recovers_the_current_wrench():
     """Through a 200-sample average the measured wrench lags by 100 ms; filtering the poses
     alike and moving the reading by K̂ puts it back where it is now."""
@@ -175,22 +263,16 @@ def test_sensor_is_seeded_filtered_and_faulty_on_request():
 
 
 # Issue 4's acceptance, with each problem's default sensor (noise, 200-sample filter): the
-# online estimate is within 10 % of the true K within 2 s. It holds while the robot excites in
-# place before moving; during the motion the estimate lags a K that changes along the path
-# (see the note on issue 4), which is not asserted here.
+# online estimate is within 10 % of the true K within 2 s (measured: 0.29–0.75 s, while the
+# robot excites in place before moving). During fast motion the estimate lags a K that changes
+# along the path (see the note on issue 4), which is not asserted here.
 @pytest.mark.parametrize(
     "name",
     [
         "triangle_goal_a",
         "flexible_hinge",
         "membrane",
-        pytest.param(
-            "line_spring",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="α = 0.013 m weighs its 0.19 N·m/rad rotations ×6000: best 13 % by 2 s",
-            ),
-        ),
+        "line_spring",
     ],
 )
 def test_online_estimate_within_10_percent_within_2_s(name):
@@ -232,3 +314,27 @@ def test_constraint_recognised_from_the_online_estimate(name, kind, axis):
         offset = estimate.point - (np.array([0.0, -0.1, 0.0]) - gripper)
         distance = np.linalg.norm(np.cross(offset, axis))
         assert distance <= 5e-3
+
+
+def test_estimate_reidentified_within_1_s_of_each_region_change():
+    """regions.toml: each change of region is detected, the robot slows down and excites, and
+    K̂ is within 10 % of the new region's K within 1 s of crossing its boundary (measured:
+    0.58 s and 0.48 s); the limit holds throughout and the goal is still reached."""
+    problem = sm.load_problem("problems/regions.toml")
+    episode = sm.simulate(problem)
+    assert episode.reached_goal
+    assert episode.max_wrench_ratio <= 1.01
+    errors = np.array(
+        [
+            relative_error(K_hat, K)
+            for K_hat, K in zip(episode.stiffness_estimate, episode.stiffness_true, strict=True)
+        ]
+    )
+    exploring = episode.status == sm.Status.EXPLORING.value
+    z = episode.pose[:, 2, 3]
+    for boundary in (-0.01498594, -0.02997188):  # R1 → R2 → R3 (see the problem file)
+        crossing = int(np.flatnonzero(z < boundary)[0])
+        assert exploring[crossing : crossing + 200].any()  # detected within 0.2 s
+        assert errors[crossing : crossing + 1000].min() <= 0.10
+    # exactly two explorations: one per change, no false alarm
+    assert np.count_nonzero(np.diff(exploring.astype(int)) == 1) == 2

@@ -23,6 +23,8 @@ from safe_manip.campaign import (
     closed_loop,
     random_trial,
 )
+from safe_manip.estimation import stiffness_error
+from safe_manip.spatial import rotate_stiffness
 
 
 def triangle(goal: str = "a", duration: float = 2.5, **controller: object) -> sm.Problem:
@@ -123,6 +125,24 @@ def test_probe_estimator_with_a_filtered_sensor_is_safe():
     assert_safe(closed_loop(problem))
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="finding (issue 7, campaign 2026 trial 559): the probe pairs the pose now with the "
+    "filtered wrench, so a 50-sample filter on 75 ms legs gives K̂ ≈ 0.5 K (49 % error here) "
+    "and the lag compensation undoes only half of the lag; fix: filter the probe's pose alike",
+)
+def test_the_probe_estimate_is_not_biased_by_the_sensor_filter():
+    problem = triangle("b", duration=1.0, wrench_filter_window=50, probe_duration=0.15)
+    problem = problem.replace(sensor=sm.SensorConfig(filter_window=50))
+    estimator = sm.ProbeEstimator(problem.controller)
+    closed_loop(problem, estimator=estimator)
+    assert estimator.ready
+    robot = sm.Puma560(tool=problem.tool)
+    rotation = problem.task_frame(robot).rotation  # the probe ends where it started
+    true = rotate_stiffness(problem.environment.stiffness(pin.SE3.Identity()), rotation)
+    assert stiffness_error(estimator.stiffness, true) < 0.05  # 1.0 % with the fix
+
+
 # ---------------------------------------------------------------------------- wrong stiffness
 
 
@@ -154,13 +174,9 @@ def test_wrong_initial_stiffness_x10_corrected_by_rls_is_safe():
     assert_safe(closed_loop(problem, estimator=estimator))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding: RLS with a short warmup (0.5 s instead of 1.5 s) approaches the limit with "
-    "an inaccurate K̂ and overshoots to 1.08 w_max on triangle goal B (ideal sensor); "
-    "`ready` counts updates, not the estimate's quality",
-)
 def test_rls_with_a_short_warmup_is_safe():
+    """0.5 s of excitation instead of 1.0 s: with the whole-hertz multisine K̂ is within 1.5 %
+    by then on the ideal sensor (the earlier 0.7–2.1 Hz excitation overshot to 1.08 w_max)."""
     problem = triangle("b", estimator="rls", estimator_warmup=0.5)
     assert_safe(closed_loop(problem))
 
@@ -201,8 +217,10 @@ def test_an_iteration_limit_the_solver_never_meets_holds_still():
 def _spring_at_rest(stiffness: float, anchor_direction: np.ndarray):
     def make(pose: pin.SE3) -> sm.Element:
         # Anchored 0.1 m away, at rest at the pose of the moment: the stiffness jumps, the
-        # wrench does not.
-        return sm.LineSpring(pose.translation + 0.1 * anchor_direction, np.zeros(3), stiffness)
+        # wrench does not. (Without ``rest_length`` the spring would be at rest at the task
+        # frame's origin instead, and stretched by however far the robot has moved since.)
+        anchor = pose.translation + 0.1 * anchor_direction / np.linalg.norm(anchor_direction)
+        return sm.LineSpring(anchor, np.zeros(3), stiffness, rest_length=0.1)
 
     return make
 
@@ -213,7 +231,7 @@ def test_a_spring_added_mid_run_never_exceeds_the_limit(estimator):
     goal B: K̂ is suddenly 3× too soft. The limit must still hold (the probe never re-learns;
     RLS does)."""
     problem = triangle("b", duration=3.5, estimator=estimator)
-    start = 0.7 if estimator == "probe" else 1.6  # [s]: just after K̂ is ready
+    start = 0.7 if estimator == "probe" else 1.6  # [s]: K̂ ready, the robot on its way
     plan = FaultPlan(
         add_element_at=start, add_element=_spring_at_rest(2000.0, np.array([1.0, 1.0, 0.0]))
     )

@@ -100,7 +100,10 @@ def test_cvxpy_reference_model_agrees():
     x = cp.Variable(7)
     objective = 0.5 * cp.quad_form(x, cp.psd_wrap(tick.P)) + tick.q @ x
     constraints = [tick.G @ x <= tick.h, x >= tick.lb, x[:N_TWIST] <= tick.ub[:N_TWIST]]
-    cp.Problem(cp.Minimize(objective), constraints).solve(solver="CLARABEL")
+    # to high accuracy: the nominal twist stops 1e-3 inside its bound, which an interior-point
+    # method at its default tolerance keeps a few 1e-5 m/s away from
+    tol = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+    cp.Problem(cp.Minimize(objective), constraints).solve(solver="CLARABEL", **tol)
     assert np.allclose(x.value[:N_TWIST], solve_reference(tick, "osqp").twist, atol=1e-5)
 
 
@@ -247,3 +250,18 @@ def test_tick_is_a_resolvable_qpsolvers_problem():
     solution = qpsolvers.solve_problem(tick.problem, solver="clarabel")
     assert solution.found
     assert np.allclose(solution.x[:N_TWIST], solve_reference(tick).twist, atol=1e-5)
+
+
+@pytest.mark.parametrize("speed_scale", [1.0, 0.1])
+def test_nominal_twist_moves_straight_in_pose_space(speed_scale):
+    """Far from the goal, away from the limit, the twist is the pose error scaled as a whole
+    into the speed bounds (times ``speed_scale``): translation and rotation stay in step."""
+    goal = ROOT_POSE * pin.SE3(pin.exp3(np.array([-0.3, 0.1, 0.05])), np.array([0.02, -0.04, 0.01]))
+    K = np.diag([600.0, 500.0, 400.0, 2.0, 3.0, 1.0])
+    config = CONFIG.replace(kappa=0.0)  # κE would tilt the Newton step by κK_s (0.3 % here)
+    tick = build_qp(ROOT_POSE, goal, np.zeros(6), K, config, speed_scale=speed_scale)
+    twist = solve_reference(tick, "clarabel").twist
+    bound = np.array([CONFIG.max_linear_speed] * 3 + [CONFIG.max_angular_speed] * 3)
+    direction = tick.pose_error / np.max(np.abs(tick.pose_error) / bound)
+    assert np.allclose(twist, speed_scale * direction, rtol=2e-3, atol=1e-7)
+    assert np.max(np.abs(twist) / bound) == pytest.approx(speed_scale, rel=2e-3)

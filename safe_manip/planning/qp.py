@@ -44,7 +44,9 @@ errors do not accumulate: an estimate K̂ with relative error ε overshoots by a
 when the measured wrench is already above the limit; the exact ℓ1 penalty ρ·s makes the tick
 reduce the wrench as fast as the trust region allows instead of failing.
 
-**Speed bounds** |v_i| <= v_max, |ω_i| <= ω_max are box bounds on ξ.
+**Speed bounds** |v_i| <= v_max, |ω_i| <= ω_max are box bounds on ξ. The Newton step's
+twist is scaled as a whole to fit them (not clipped per axis), so the gripper moves along a
+straight line in pose space.
 """
 
 from __future__ import annotations
@@ -68,7 +70,7 @@ def symmetric_psd_part(K: np.ndarray) -> np.ndarray:
     """K_s: the symmetric part of K with negative eigenvalues clipped to zero (6, 6)."""
     sym = 0.5 * (K + K.T)
     values, vectors = np.linalg.eigh(sym)
-    return (vectors * np.clip(values, 0.0, None)) @ vectors.T
+    return (vectors * np.maximum(values, 0.0)) @ vectors.T  # = np.clip(values, 0, None)
 
 
 def task_weights(alpha: float) -> np.ndarray:
@@ -159,7 +161,7 @@ class TickQP(qpsolvers.Problem):
         wrench than standing still). Used to shrink a doubtful solver answer and to re-check
         the twist the joints actually achieve.
         """
-        if not np.all(np.isfinite(twist)):
+        if not np.isfinite(twist).all():
             return 0.0
         t = 1.0
         over = twist > self.twist_upper + tol
@@ -169,7 +171,7 @@ class TickQP(qpsolvers.Problem):
         if under.any():
             t = min(t, float(np.min(self.twist_lower[under] / twist[under])))
         rate = self.wrench_rate @ twist
-        peak = float(np.max(np.abs(rate)))
+        peak = float(np.abs(rate).max())
         if peak > self.trust + tol:
             t = min(t, self.trust / peak)
         demand = float(self.limit_row @ twist)  # predicted growth of ‖Γ₆ w‖ per tick [N]
@@ -188,6 +190,7 @@ def build_qp(
     alpha: float | None = None,
     stiffness_psd: np.ndarray | None = None,
     excitation: np.ndarray | None = None,
+    speed_scale: float = 1.0,
 ) -> TickQP:
     """Build one tick's QP (see the module docstring for the formulation).
 
@@ -205,6 +208,8 @@ def build_qp(
         excitation: excitation twist ξ_e (6,) [m/s, rad/s] to superpose: the objective's
             minimiser moves by ξ_e, (ξ − ξ_e)ᵀH(ξ − ξ_e)/2 + ..., while every constraint still
             applies to the total twist, so the wrench limit holds with the excitation included.
+        speed_scale: fraction in [0, 1] of the speed bounds the twist may use, the excitation
+            coming on top; less than 1 while re-identifying K.
 
     Returns:
         The tick's :class:`TickQP`.
@@ -228,9 +233,20 @@ def build_qp(
     # A tiny curvature on the slack makes P positive definite (dual active-set solvers such
     # as quadprog need it) without spoiling the exact ℓ1 penalty.
     P[N_TWIST, N_TWIST] = config.regularization
-    q = np.concatenate([(step / dt) * gradient, [config.slack_weight]])
-    if excitation is not None:
-        q[:N_TWIST] -= P[:N_TWIST, :N_TWIST] @ excitation
+    # The quadratic's minimiser, the nominal twist ν = −(c/dt) H⁻¹ g, scaled as a whole into
+    # the speed bounds (less the excitation's share) rather than clipped per axis by the
+    # solver: the gripper then moves straight in pose space, translation and rotation in step,
+    # whatever bound binds — and stays on that line when it stops and resumes.
+    v, w = config.max_linear_speed, config.max_angular_speed
+    bound = np.array([v, v, v, w, w, w])
+    shift = np.zeros(N_TWIST) if excitation is None else np.asarray(excitation, dtype=float)
+    nominal = -(step / dt) * np.linalg.solve(P[:N_TWIST, :N_TWIST], gradient)
+    # (just inside the box, so that the bound is not degenerate-active at the optimum)
+    room = np.clip(bound - np.abs(shift), 0.0, speed_scale * bound) * (1.0 - 1e-3)
+    peak = np.abs(nominal)
+    scale = float(np.min(room[peak > 0] / peak[peak > 0], initial=1.0))
+    target = min(1.0, scale) * nominal + shift
+    q = np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
 
     # Wrench limit: tangent plane of ‖Γ₆ w‖ at the measured wrench.
     gamma_w = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
@@ -253,9 +269,11 @@ def build_qp(
     G[1 + N_TWIST :, :N_TWIST] = -rate
     h[1:] = trust
 
-    v, w = config.max_linear_speed, config.max_angular_speed
-    ub = np.array([v, v, v, w, w, w, np.inf])
-    lb = np.array([-v, -v, -v, -w, -w, -w, 0.0])
+    # Below full speed the box shrinks too (around the excitation): recovering from above the
+    # limit with a K̂ known to be wrong must be slow as well.
+    box = np.minimum(bound, speed_scale * bound + np.abs(shift)) if speed_scale < 1.0 else bound
+    ub = np.append(box, np.inf)
+    lb = np.append(-box, 0.0)
     return TickQP(
         P,
         q,

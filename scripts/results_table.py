@@ -1,0 +1,86 @@
+"""Print the README's closed-loop results tables, measured at this commit.
+
+Run from the repository root, with the package importable (installed, or ``PYTHONPATH=.``)::
+
+    python scripts/results_table.py            # both tables, ~1 min on 2 cores
+    python scripts/results_table.py --setup defaults
+
+Two setups, each problem of ``problems/`` with the QP and the potential-field planner:
+
+- ``paper``: section VI.A — ideal sensor (``SensorConfig()``), no filter, K from the paper's
+  initial probe only (``estimator="probe"``);
+- ``defaults``: the problem files as shipped (sensor noise through the 200-sample filter, the
+  online RLS estimate with excitation, change detection).
+
+Ratios use the controller's α; "K error" is :func:`safe_manip.estimation.stiffness_error` of
+the estimate at the last tick; "re-identifications" counts the changes of the environment the
+estimator detected (``Status.EXPLORING`` phases).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+import safe_manip as sm
+from safe_manip.estimation import stiffness_error
+
+PROBLEMS = (
+    "triangle_goal_a",
+    "triangle_goal_b",
+    "line_spring",
+    "flexible_hinge",
+    "membrane",
+    "regions",
+)
+HEADER = (
+    "| problem | planner | outcome | final position error [mm] | final orientation error [rad] "
+    "| max ‖Γ₆w‖/w_max | max ‖f‖/w_max | K error at end | re-identifications | ticks |\n"
+    "|---|---|---|--:|--:|--:|--:|--:|--:|--:|"
+)
+
+
+def _problem(name: str, setup: str, planner: str) -> sm.Problem:
+    problem = sm.load_problem(Path("problems") / f"{name}.toml")
+    controller = problem.controller.replace(planner=planner)
+    if setup == "paper":
+        controller = controller.replace(estimator="probe", wrench_filter_window=1)
+        return dataclasses.replace(problem, controller=controller, sensor=sm.SensorConfig())
+    return dataclasses.replace(problem, controller=controller)
+
+
+def _row(job: tuple[str, str, str]) -> str:
+    name, setup, planner = job
+    episode = sm.simulate(_problem(name, setup, planner))
+    error = stiffness_error(episode.stiffness_estimate[-1], episode.stiffness_true[-1])
+    exploring = (episode.status == sm.Status.EXPLORING.value).astype(int)
+    phases = int(np.count_nonzero(np.diff(exploring) == 1)) + int(exploring[0])
+    outcome = "reached" if episode.reached_goal else "stopped short"
+    return (
+        f"| {name} | {planner} | {outcome} | {1e3 * episode.position_error[-1]:.2f} "
+        f"| {episode.orientation_error[-1]:.4f} | {episode.max_wrench_ratio:.3f} "
+        f"| {float(np.max(episode.force_ratio)):.3f} | {100 * error:.0f} % | {phases} "
+        f"| {len(episode)} |"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--setup", choices=("paper", "defaults", "both"), default="both")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    setups = ("paper", "defaults") if args.setup == "both" else (args.setup,)
+    for setup in setups:
+        jobs = [(name, setup, planner) for name in PROBLEMS for planner in ("qp", "potential")]
+        with ProcessPoolExecutor(args.workers) as pool:
+            rows = list(pool.map(_row, jobs))
+        print(f"\n**{setup}**\n\n{HEADER}")
+        print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
