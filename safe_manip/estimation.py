@@ -103,7 +103,10 @@ class ProbeEstimator(StiffnessEstimator):
     ``probe_duration`` and back over the other half. Every leg gives a pair (δξ, δw) measured
     from the actual pose (so imperfect tracking does not bias it); K̂ is the least-squares fit
     of δw = −K̂ δξ over the twelve legs. A leg whose measured wrench nears the limit turns back
-    early, so probing never drives the environment past the limit.
+    early, so probing never drives the environment past the limit. The poses pass through the
+    same moving average as the sensor's wrench (``wrench_filter_window``), so that each leg
+    pairs a filtered wrench change with the filtered motion that caused it: pairing it with
+    the motion now made K̂ ≈ 0.5 K with a 50-sample filter on 75 ms legs (campaign trial 559).
 
     Args:
         config: controller settings (``dt``, ``w_max``, ``safety_margin``,
@@ -121,7 +124,9 @@ class ProbeEstimator(StiffnessEstimator):
         self._outward = True
         self._tick = 0
         self._out_ticks = 0
-        self._start: tuple[pin.SE3, np.ndarray] | None = None
+        self._start: tuple[np.ndarray, np.ndarray] | None = None
+        self._filter = _MovingAverage(config.wrench_filter_window)
+        self._reference: pin.SE3 | None = None
         self._motions: list[np.ndarray] = []
         self._changes: list[np.ndarray] = []
         self._K = np.zeros((6, 6))
@@ -140,27 +145,30 @@ class ProbeEstimator(StiffnessEstimator):
         """Fraction of the probe done, in [0, 1]."""
         return min(1.0, self._axis / 6.0)
 
-    def _close_leg(self, pose: pin.SE3, wrench: np.ndarray) -> None:
+    def _close_leg(self, motion: np.ndarray, wrench: np.ndarray) -> None:
         assert self._start is not None
-        start_pose, start_wrench = self._start
-        self._motions.append(small_motion(pose, start_pose))
+        start_motion, start_wrench = self._start
+        self._motions.append(motion - start_motion)
         self._changes.append(wrench - start_wrench)
-        self._start = (pose.copy(), wrench.copy())
+        self._start = (motion, wrench.copy())
         self._tick = 0
 
     def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
         if self._ready:
             return np.zeros(6)
+        if self._reference is None:
+            self._reference = pose.copy()
+        motion = self._filter.push(small_motion(pose, self._reference))  # as the wrench lags
         if self._start is None:
-            self._start = (pose.copy(), wrench.copy())
+            self._start = (motion, wrench.copy())
         limit = (1.0 - self._config.safety_margin) * self._config.w_max
         near_limit = weighted_wrench_norm(wrench, self._alpha) > 0.9 * limit
         if self._outward and (self._tick >= self._leg_ticks or (near_limit and self._tick > 0)):
             self._out_ticks = self._tick
-            self._close_leg(pose, wrench)
+            self._close_leg(motion, wrench)
             self._outward = False
         elif not self._outward and self._tick >= self._out_ticks:
-            self._close_leg(pose, wrench)
+            self._close_leg(motion, wrench)
             self._outward = True
             self._axis += 1
             if self._axis == 6:

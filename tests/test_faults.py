@@ -125,13 +125,9 @@ def test_probe_estimator_with_a_filtered_sensor_is_safe():
     assert_safe(closed_loop(problem))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding (issue 7, campaign 2026 trial 559): the probe pairs the pose now with the "
-    "filtered wrench, so a 50-sample filter on 75 ms legs gives K̂ ≈ 0.5 K (49 % error here) "
-    "and the lag compensation undoes only half of the lag; fix: filter the probe's pose alike",
-)
 def test_the_probe_estimate_is_not_biased_by_the_sensor_filter():
+    """Campaign 2026 trial 559: pairing the pose now with the filtered wrench gave K̂ ≈ 0.5 K
+    (49 % error here) with a 50-sample filter on 75 ms legs; the probe filters its poses alike."""
     problem = triangle("b", duration=1.0, wrench_filter_window=50, probe_duration=0.15)
     problem = problem.replace(sensor=sm.SensorConfig(filter_window=50))
     estimator = sm.ProbeEstimator(problem.controller)
