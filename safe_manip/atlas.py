@@ -20,6 +20,7 @@ A matched region's constraint is re-estimated from an exponential running mean o
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,21 +40,34 @@ def _scaled_screws(screws: Eigenscrews, gamma_c: float) -> np.ndarray:
 
 def screws_match(region: np.ndarray, local: np.ndarray, gamma: float) -> bool:
     """Eq. 14: every region screw (column) has a local screw within relative distance γ."""
-    if region.shape[1] == 0:
-        return local.shape[1] == 0
-    for s_i in region.T:
-        found = False
-        for s_k in local.T:
-            norm = float(s_k @ s_k)
-            if norm <= 0.0:
-                continue
-            distance = min(float((s_i - s_k) @ (s_i - s_k)), float((s_i + s_k) @ (s_i + s_k)))
-            if distance / norm < gamma**2:
-                found = True
-                break
-        if not found:
-            return False
-    return True
+    return bool(_matching_regions([region], local, gamma)[0])
+
+
+def _matching_regions(regions: Sequence[np.ndarray], local: np.ndarray, gamma: float) -> np.ndarray:
+    """:func:`screws_match` of each region's screws (6, n_r) against ``local`` (6, n) (R,) bool.
+
+    All the regions at once: one array expression over every (region screw, local screw)
+    pair instead of a Python loop per region, so that an atlas of many regions costs little
+    more than one of a few. A local screw of zero norm matches nothing; a region without
+    screws matches exactly a local set without screws.
+    """
+    counts = np.array([screws.shape[1] for screws in regions], dtype=int)
+    matched = counts == 0
+    if local.shape[1] == 0 or not counts.any():
+        return matched & (local.shape[1] == 0)
+    stacked = np.concatenate(regions, axis=1)  # (6, M): every region screw s_i
+    norm = np.einsum("ij,ij->j", local, local)  # |s_k|² (n,)
+    # min(|s_i − s_k|², |s_i + s_k|²) = |s_i|² + |s_k|² − 2|s_i·s_k| (the sign of s_k is free):
+    # an (M, n) product instead of (6, M, n) differences.
+    distance = (
+        np.einsum("ij,ij->j", stacked, stacked)[:, None] + norm - 2.0 * np.abs(stacked.T @ local)
+    )
+    usable = norm > 0.0
+    relative = distance[:, usable] / norm[usable]
+    found = (relative < gamma**2).any(axis=1)  # (M,): s_i has a match
+    owner = np.repeat(np.arange(len(regions)), counts)
+    missing = np.bincount(owner, weights=~found, minlength=len(regions))
+    return matched | ((counts > 0) & (missing == 0))
 
 
 @dataclass
@@ -123,8 +137,12 @@ class StiffnessAtlas:
         """
         K = as_matrix(stiffness, "stiffness", (6, 6))
         local = self._screws(K, wrench)
-        for region in self.regions:
-            if screws_match(region.screws, local, self.gamma):
+        if self.regions:  # Eq. 14 against every region at once; the first match wins
+            matches = np.flatnonzero(
+                _matching_regions([r.screws for r in self.regions], local, self.gamma)
+            )
+            if len(matches):
+                region = self.regions[int(matches[0])]
                 self._join(region, pose, K, wrench)
                 self._unmatched.clear()
                 self.active = region

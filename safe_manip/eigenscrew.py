@@ -32,7 +32,7 @@ import numpy as np
 
 from ._validation import as_matrix, as_positive, as_vector
 from .exceptions import InvalidArgumentError
-from .spatial import shift_stiffness, shift_wrench
+from .spatial import cross3, shift_stiffness, shift_wrench
 
 __all__ = [
     "DEFAULT_LENGTH_SCALE",
@@ -83,7 +83,7 @@ class Line(NamedTuple):
     @property
     def moment(self) -> np.ndarray:
         """Plücker moment m = p × l (3,)."""
-        return np.cross(self.point, self.direction)
+        return cross3(self.point, self.direction)
 
     @property
     def plucker(self) -> np.ndarray:
@@ -123,10 +123,10 @@ def line_distance(a: Line, b: Line, parallel_tol: float = 1e-9) -> float:
     Parallel lines (|l₁ × l₂| <= ``parallel_tol``) have no unique closest pair: their constant
     distance |l₁ × (p₂ − p₁)| is returned.
     """
-    cross = np.cross(a.direction, b.direction)
+    cross = cross3(a.direction, b.direction)
     s = float(np.linalg.norm(cross))
     if s <= parallel_tol:
-        return float(np.linalg.norm(np.cross(a.direction, b.point - a.point)))
+        return float(np.linalg.norm(cross3(a.direction, b.point - a.point)))
     return abs(float(a.direction @ b.moment + b.direction @ a.moment)) / s
 
 
@@ -200,13 +200,13 @@ class Eigenscrews:
         """The i-th axis as a twist [δ; θ] (6,) about K's reference point, K's units."""
         a, b = self.vectors[:3, i], self.vectors[3:, i] / self.length_scale
         # A twist about `center` seen from the reference point r: δ_r = δ_c + θ × (r − c).
-        return np.concatenate([a - np.cross(b, self.center), b])
+        return np.concatenate([a - cross3(b, self.center), b])
 
     def wrench(self, i: int) -> np.ndarray:
         """The i-th axis as a wrench [f; m] (6,) about K's reference point, K's units."""
         f, m = self.vectors[:3, i], self.vectors[3:, i] * self.length_scale
         # m_r = m_c + (c − r) × f.
-        return np.concatenate([f, m + np.cross(self.center, f)])
+        return np.concatenate([f, m + cross3(self.center, f)])
 
 
 def _symmetric_part(K: np.ndarray) -> tuple[np.ndarray, float]:

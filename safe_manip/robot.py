@@ -206,8 +206,11 @@ class Puma560:
         self.data: pin.Data = self.model.createData()
         # diag(1/L, 1/L, 1/L, 1, 1, 1): makes [v; ω] rows commensurable.
         self._row_scale = np.array([1.0 / CHARACTERISTIC_LENGTH] * 3 + [1.0] * 3)
+        self._row_scale_column = self._row_scale[:, None]
         self._q_lower = _readonly(_Q_LOWER)
         self._q_upper = _readonly(_Q_UPPER)
+        self._q_lower_list: list[float] = _Q_LOWER.tolist()
+        self._q_upper_list: list[float] = _Q_UPPER.tolist()
         self._v_max = _readonly(_V_MAX)
 
     # ------------------------------------------------------------------ attributes
@@ -507,11 +510,11 @@ class Puma560:
         twist_scaled = self._row_scale * twist
         # Everything below is linear in ξ up to the final magnitude: work on a unit-size ξ so
         # that no intermediate overflows, then choose the magnitude.
-        magnitude = float(np.max(np.abs(twist_scaled)))
+        magnitude = float(np.abs(twist_scaled).max())
         if magnitude == 0.0:
             return np.zeros(6)
         unit = twist_scaled / magnitude
-        J_s = self._row_scale[:, None] * J
+        J_s = self._row_scale_column * J
         sigma_min = float(np.linalg.svd(J_s, compute_uv=False)[-1])
         eps = self._damping_threshold
         if sigma_min >= eps:
@@ -522,17 +525,21 @@ class Puma560:
             direction = J_s.T @ np.linalg.solve(J_s @ J_s.T + lam2 * np.eye(6), unit)
 
         abs_dir = np.abs(direction)
-        peak = float(np.max(abs_dir / self._v_max))
+        peak = float((abs_dir / self._v_max).max())
         if peak == 0.0:
             return np.zeros(6)
         scale = min(magnitude, 1.0 / peak)
         if dt is not None:
-            room = np.where(
-                direction > 0.0,
-                self._q_upper - q - _LIMIT_MARGIN,
-                q - self._q_lower - _LIMIT_MARGIN,
-            )
-            # Joints that do not move never limit the scale.
-            room = np.where(abs_dir > 0.0, np.maximum(room, 0.0), np.inf)
-            scale = min(scale, float(np.min(room / np.maximum(abs_dir * dt, 1e-300))))
+            # Per joint in plain floats (six of them: numpy's per-call cost would dominate).
+            for d_i, a_i, q_i, lower, upper in zip(
+                direction.tolist(),
+                abs_dir.tolist(),
+                np.asarray(q, dtype=float).tolist(),
+                self._q_lower_list,
+                self._q_upper_list,
+                strict=True,
+            ):
+                if a_i > 0.0:  # joints that do not move never limit the scale
+                    room = upper - q_i - _LIMIT_MARGIN if d_i > 0.0 else q_i - lower - _LIMIT_MARGIN
+                    scale = min(scale, max(room, 0.0) / max(a_i * dt, 1e-300))
         return np.asarray(scale * direction)

@@ -14,12 +14,25 @@ A pose moves by a small motion δξ as p ← p + δp, R ← exp(δθ) R (rotatio
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
 #: Δ = [[0, I], [I, 0]]: the reciprocal product of screws, w·t = wᵀ Δ t in Plücker order.
 DELTA = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), np.zeros((3, 3))]])
 DELTA.setflags(write=False)
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b (3,) of two 3-vectors, in floats, as ``np.cross`` computes it, bit for bit.
+
+    ``np.cross`` costs ~15 µs per call on 3-vectors (numpy 2); this ~1 µs, and it sits on the
+    screw shifts of the environment and of the eigenscrew decomposition.
+    """
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def apply_twist(pose: pin.SE3, twist: np.ndarray, dt: float = 1.0) -> pin.SE3:
@@ -52,8 +65,11 @@ def stiffness_alpha(K: np.ndarray, floor: float = 1e-12) -> float:
     (lower-right) blocks of ``K``. Returns ``nan`` if either block is (numerically) zero, so the
     caller decides on a fallback rather than silently dividing by zero.
     """
-    k_x = float(np.linalg.norm(K[:3, :3]))
-    k_theta = float(np.linalg.norm(K[3:, 3:]))
+    # Frobenius norms as np.linalg.norm computes them (sqrt of the dot of the raveled block).
+    translational = K[:3, :3].ravel(order="K")
+    rotational = K[3:, 3:].ravel(order="K")
+    k_x = math.sqrt(float(translational @ translational))
+    k_theta = math.sqrt(float(rotational @ rotational))
     if k_x <= floor or k_theta <= floor:
         return float("nan")
     return float(np.sqrt(k_theta / k_x))
@@ -86,7 +102,7 @@ def shift_wrench(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:
         [f; m + (a − b) × f] (6,).
     """
     w = np.asarray(wrench, dtype=float)
-    return np.concatenate([w[:3], w[3:] + np.cross(offset, w[:3])])
+    return np.concatenate([w[:3], w[3:] + cross3(offset, w[:3])])
 
 
 def shift_twist(twist: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -100,7 +116,7 @@ def shift_twist(twist: np.ndarray, offset: np.ndarray) -> np.ndarray:
         [v_b + ω × (a − b); ω] (6,).
     """
     t = np.asarray(twist, dtype=float)
-    return np.concatenate([t[:3] + np.cross(t[3:], offset), t[3:]])
+    return np.concatenate([t[:3] + cross3(t[3:], offset), t[3:]])
 
 
 def twist_shift_matrix(offset: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ simplest, and :func:`safe_manip.spatial.shift_stiffness` carries them to the gri
 from __future__ import annotations
 
 import abc
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -23,6 +24,9 @@ import pinocchio as pin
 from .._validation import as_positive, as_se3, as_unit_vector, as_vector
 from ..exceptions import InvalidArgumentError
 from ..spatial import shift_stiffness, shift_wrench
+
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 class ElementState(NamedTuple):
@@ -94,26 +98,79 @@ class LineSpring(Element):
             )
 
     def state(self, pose: pin.SE3) -> ElementState:
-        lever = pose.rotation @ self.attachment  # gripper → attachment, world axes
-        x = pose.translation + lever
-        d = self.anchor - x
-        length = float(np.linalg.norm(d))
-        k, rest = self.stiffness, self.rest_length
-        if length < 1e-12:  # only reachable with rest_length == 0: a zero-length spring
-            u = np.zeros(3)
-            ratio = 1.0
-        else:
-            u = d / length
-            ratio = 1.0 - rest / length
-        force = k * ratio * d  # on the object, towards the anchor when stretched
-        # ∂f/∂d: axial stiffness plus the transverse stiffness of the tension (geometric term).
-        K_d = k * (np.outer(u, u) + ratio * (np.eye(3) - np.outer(u, u)))
-        K_att = np.zeros((6, 6))
-        K_att[:3, :3] = K_d  # δf = −K_d δx
-        w_att = np.concatenate([force, np.zeros(3)])
-        wrench, K = _at_gripper(pose, x, w_att, K_att)
-        energy = 0.5 * k * (length - rest) ** 2
-        return ElementState(wrench, K, energy, float(np.linalg.norm(force)))
+        return line_spring_states([self], pose)[0]
+
+
+def _skew_rows(v: np.ndarray) -> np.ndarray:
+    """[v_i]× (n, 3, 3) of every row v_i of ``v`` (n, 3), exactly (one product with ±1 and 0)."""
+    return (v @ _SKEW_BASIS).reshape(-1, 3, 3)
+
+
+#: Row i is [e_i]× raveled: [v]×.ravel() = v @ _SKEW_BASIS.
+_SKEW_BASIS = np.array([pin.skew(e).ravel() for e in np.eye(3)])
+_SKEW_BASIS.setflags(write=False)
+
+
+def line_spring_states(springs: Sequence[LineSpring], pose: pin.SE3) -> list[ElementState]:
+    """:meth:`LineSpring.state` of several springs at once, vectorised over the springs.
+
+    Every spring is a pure force at its attachment point x; carried to the gripper point p
+    (what :func:`_at_gripper` does for a general element) the stiffness has a closed form. With
+    S = [x − p]× and K_d = ∂f/∂d the attachment's 3 × 3 stiffness, the congruence with
+    X = [[I, −S], [0, I]] and the preload term −[f]× S of
+    :func:`~safe_manip.spatial.shift_stiffness` give
+
+    .. math::
+
+        K = \\begin{bmatrix} K_d & -K_d S \\\\ S K_d & -S K_d S - [f]_\\times S \\end{bmatrix}.
+
+    The springs' parameters are read on every call, so an element changed after the
+    environment was built is still evaluated as it now is.
+
+    Args:
+        springs: the springs (n >= 1).
+        pose: object (gripper) pose in the task frame.
+
+    Returns:
+        One :class:`ElementState` per spring, in order.
+    """
+    n = len(springs)
+    anchors = np.array([spring.anchor for spring in springs])  # (n, 3) [m], task frame
+    attachments = np.array([spring.attachment for spring in springs])  # (n, 3), object frame
+    k = np.array([spring.stiffness for spring in springs])  # (n,) [N/m]
+    rest = np.array([spring.rest_length for spring in springs])  # (n,) [m]
+    p = pose.translation
+    x = p + attachments @ pose.rotation.T  # attachment points, world axes
+    d = anchors - x
+    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    # Only reachable with rest_length == 0: a zero-length spring has no direction.
+    degenerate = length < 1e-12
+    any_degenerate = bool(degenerate.any())
+    safe_length = np.where(degenerate, 1.0, length) if any_degenerate else length
+    u = d / safe_length[:, None]
+    ratio = 1.0 - rest / safe_length
+    if any_degenerate:
+        u[degenerate] = 0.0
+        ratio[degenerate] = 1.0
+    force = (k * ratio)[:, None] * d  # on the object, towards the anchor when stretched
+    # ∂f/∂d: axial stiffness plus the transverse stiffness of the tension (geometric term).
+    uu = u[:, :, None] * u[:, None, :]
+    K_d = k[:, None, None] * (uu + ratio[:, None, None] * (_EYE3 - uu))  # δf = −K_d δx
+    offset = x - p  # attachment − gripper, world axes
+    S = _skew_rows(offset)
+    SK = S @ K_d
+    K = np.empty((n, 6, 6))
+    K[:, :3, :3] = K_d
+    K[:, :3, 3:] = -(K_d @ S)
+    K[:, 3:, :3] = SK
+    K[:, 3:, 3:] = -(SK @ S) - _skew_rows(force) @ S
+    wrench = np.concatenate([force, (S @ force[:, :, None])[:, :, 0]], axis=1)  # m = o × f
+    energy = 0.5 * k * (length - rest) ** 2
+    magnitude = np.sqrt(np.einsum("ij,ij->i", force, force))
+    return [
+        ElementState(w, K_i, e, f)
+        for w, K_i, e, f in zip(wrench, K, energy.tolist(), magnitude.tolist(), strict=True)
+    ]
 
 
 class Bushing(Element):
@@ -251,8 +308,7 @@ class Membrane(Element):
         wrench = np.zeros(6)
         K = np.zeros((6, 6))
         energy = -self._flat_energy
-        for spring in self.springs:
-            s = spring.state(pose)
+        for s in line_spring_states(self.springs, pose):
             wrench += s.wrench
             K += s.stiffness
             energy += s.energy

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import TypeGuard
 
 import numpy as np
 import pinocchio as pin
 
 from .._validation import as_se3
 from ..exceptions import InvalidArgumentError
-from .elements import Element, ElementState
+from .elements import Element, ElementState, LineSpring, line_spring_states
+
+
+def _vectorised(element: Element) -> TypeGuard[LineSpring]:
+    """Whether ``element`` is evaluated by :func:`line_spring_states` (its state is unchanged)."""
+    return isinstance(element, LineSpring) and type(element).state is LineSpring.state
 
 
 class SpringEnvironment:
@@ -32,6 +38,9 @@ class SpringEnvironment:
                 raise InvalidArgumentError(
                     f"elements[{i}]", f"must be an Element, got {type(element).__name__}"
                 )
+        # Line springs (the common element, often many) are evaluated together, vectorised.
+        self._batched = tuple(_vectorised(e) for e in self.elements)
+        self._springs = [e for e in self.elements if _vectorised(e)]
 
     def __len__(self) -> int:
         return len(self.elements)
@@ -39,7 +48,11 @@ class SpringEnvironment:
     def states(self, pose: pin.SE3) -> list[ElementState]:
         """Each element's wrench, stiffness, energy and force at ``pose``."""
         as_se3(pose, "pose")
-        return [element.state(pose) for element in self.elements]
+        springs = iter(line_spring_states(self._springs, pose) if self._springs else ())
+        return [
+            next(springs) if batched else element.state(pose)
+            for element, batched in zip(self.elements, self._batched, strict=True)
+        ]
 
     def wrench_and_stiffness(self, pose: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
         """w_e (6,) and K (6, 6) in one pass."""

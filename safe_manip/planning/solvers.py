@@ -87,15 +87,16 @@ class SolveOutcome:
 
 def constraint_violation(tick: TickQP, x: np.ndarray) -> float:
     """Largest violation of Gx <= h and lb <= x <= ub (0 if feasible)."""
-    rows = float(np.max(tick.G @ x - tick.h))
-    lower = float(np.max(tick.lb - x))
-    upper = float(np.max(x[:N_TWIST] - tick.ub[:N_TWIST]))
+    # ndarray.max rather than np.max: the same reduction without the dispatch (~1 µs each).
+    rows = float((tick.G @ x - tick.h).max())
+    lower = float((tick.lb - x).max())
+    upper = float((x[:N_TWIST] - tick.ub[:N_TWIST]).max())
     return max(0.0, rows, lower, upper)
 
 
 def _finish(tick: TickQP, x: np.ndarray | None, solve_time: float, why: str) -> SolveOutcome:
     """Verify a solver answer and apply the fallback chain."""
-    if x is None or x.shape != (N_VARS,) or not np.all(np.isfinite(x)):
+    if x is None or x.shape != (N_VARS,) or not np.isfinite(x).all():
         return SolveOutcome(
             np.zeros(N_TWIST),
             tick.required_slack(np.zeros(N_TWIST)),
@@ -152,7 +153,7 @@ def scaled_qp(tick: TickQP) -> ScaledQP:
     d = variable_scale(tick)
     inv = 1.0 / d
     return ScaledQP(
-        tick.P * np.outer(inv, inv),
+        tick.P * (inv[:, None] * inv),  # np.outer(inv, inv)
         tick.q * inv,
         tick.G * inv,
         tick.h,
@@ -196,6 +197,24 @@ def solve_reference(tick: TickQP, solver: str = "osqp", **settings: Any) -> Solv
     return _finish(tick, x, elapsed, "" if solution.found else f"{solver} found no solution")
 
 
+def _compiled(solver: Any) -> Any:
+    """The compiled solver inside an ``osqp.OSQP`` (osqp 1.x keeps it as ``_solver``), or None.
+
+    ``osqp.OSQP.update`` and ``solve`` wrap it in per-call bookkeeping (constants looked up by
+    name, a namespace copy of every info field, a cache for derivatives) that costs ~20 µs per
+    tick, as much as the ADMM iterations of an easy tick. The workspace makes the same calls on
+    the compiled solver directly, with the same arguments, when it exposes them; otherwise it
+    goes through the public wrapper.
+    """
+    ext = getattr(solver, "_solver", None)
+    calls = ("update_data_vec", "update_data_mat", "solve")
+    if ext is None or not all(callable(getattr(ext, name, None)) for name in calls):
+        return None
+    if not (hasattr(ext, "info") and hasattr(ext, "solution")):
+        return None
+    return ext
+
+
 def _dense_csc(shape: tuple[int, int], upper: bool = False) -> sp.csc_matrix:
     """A CSC matrix whose pattern holds every entry (or the upper triangle), data zeros.
 
@@ -237,6 +256,8 @@ class OsqpWorkspace:
         self._A_dense = np.zeros((n_rows, N_VARS))
         self._A_dense[1 + N_TWIST :] = np.eye(N_VARS)
         self._last_Px: np.ndarray | None = None
+        self._compiled: Any = None  # see _compiled
+        self._infinity = np.inf  # OSQP_INFTY, read at setup
         self.polished = True  # whether the last answer was polished (exact on its active set)
 
     @staticmethod
@@ -277,6 +298,20 @@ class OsqpWorkspace:
             return retry
         return outcome
 
+    def _update(self, q: np.ndarray, Px: np.ndarray | None, Ax: np.ndarray) -> None:
+        """New q, l, u and matrix values (P only if given), as ``osqp.OSQP.update`` sends them."""
+        if self._compiled is None:
+            if Px is None:
+                self._solver.update(q=q, l=self._l, u=self._u, Ax=Ax)
+            else:
+                self._solver.update(q=q, l=self._l, u=self._u, Px=Px, Ax=Ax)
+            return
+        # osqp.OSQP.update clips the bounds to ±OSQP_INFTY, then makes these two calls.
+        lower = np.maximum(self._l, -self._infinity)
+        upper = np.minimum(self._u, self._infinity)
+        self._compiled.update_data_vec(q=q, l=lower, u=upper)
+        self._compiled.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+
     def _solve(self, tick: TickQP) -> SolveOutcome:
         Px, Ax = self._fill(tick)
         q = self._q
@@ -287,22 +322,28 @@ class OsqpWorkspace:
                 self._A.data[:] = Ax
                 self._solver = _osqp.OSQP()
                 self._solver.setup(self._P, q, self._A, self._l, self._u, **self.settings)
-            elif self._last_Px is not None and np.array_equal(Px, self._last_Px):
-                self._solver.update(q=q, l=self._l, u=self._u, Ax=Ax)
+                self._compiled = _compiled(self._solver)
+                self._infinity = float(self._solver.constant("OSQP_INFTY"))
             else:
-                self._solver.update(q=q, l=self._l, u=self._u, Px=Px, Ax=Ax)
+                same_P = self._last_Px is not None and np.array_equal(Px, self._last_Px)
+                self._update(q, Px=None if same_P else Px, Ax=Ax)
             self._last_Px = Px
-            result = self._solver.solve(raise_error=False)
+            if self._compiled is not None:
+                self._compiled.solve()
+                info, x = self._compiled.info, self._compiled.solution.x
+            else:
+                result = self._solver.solve(raise_error=False)
+                info, x = result.info, result.x
         except Exception as exc:  # never let a backend error reach the control loop
             self._solver = None  # rebuild next tick
             self._last_Px = None
             return _finish(tick, None, time.perf_counter() - start, f"osqp raised {exc!r}")
         elapsed = time.perf_counter() - start
-        status = str(result.info.status)
+        status = str(info.status)
         if "solved" not in status or "inaccurate" in status:
             return _finish(tick, None, elapsed, f"osqp status: {status}")
-        outcome = _finish(tick, np.asarray(result.x, dtype=float) / self._scale, elapsed, "")
-        self.polished = result.info.status_polish == 1
+        outcome = _finish(tick, np.asarray(x, dtype=float) / self._scale, elapsed, "")
+        self.polished = info.status_polish == 1
         if not self.polished:
             outcome.message = outcome.message or "osqp: polishing failed, ADMM answer used"
         return outcome
