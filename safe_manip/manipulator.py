@@ -282,7 +282,8 @@ class SafeManipulator:
         constraint = region.constraint if region is not None else None
         w_lim = (1.0 - self.config.safety_margin) * self.config.w_max
         excitation = self.estimator.excitation_twist(w_lim - weighted_wrench_norm(w, alpha))
-        exploring = self.estimator.exploring
+        # (the potential-field baseline has no notion of slowing down to re-identify K)
+        exploring = self.estimator.exploring and self.config.planner == "qp"
         tick = build_qp(
             pose,
             self.goal,
