@@ -9,6 +9,9 @@ import pinocchio as pin
 
 from .exceptions import InvalidArgumentError
 
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+
 
 def as_vector(value: Any, name: str, size: int) -> np.ndarray:
     """Return ``value`` as a finite float vector of length ``size`` or raise naming ``name``."""
@@ -18,7 +21,7 @@ def as_vector(value: Any, name: str, size: int) -> np.ndarray:
         raise InvalidArgumentError(name, f"must be a numeric array of shape ({size},)") from exc
     if arr.shape != (size,):
         raise InvalidArgumentError(name, f"must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidArgumentError(name, f"must be finite, got {arr}")
     return arr
 
@@ -31,7 +34,7 @@ def as_matrix(value: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
         raise InvalidArgumentError(name, f"must be a numeric array of shape {shape}") from exc
     if arr.shape != shape:
         raise InvalidArgumentError(name, f"must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidArgumentError(name, "must be finite (contains NaN or inf)")
     return arr
 
@@ -61,7 +64,9 @@ def as_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
 def as_rotation(value: Any, name: str, tol: float = 1e-6) -> np.ndarray:
     """Return ``value`` as a proper rotation matrix (orthonormal, det +1) or raise."""
     R = as_matrix(value, name, (3, 3))
-    if not np.allclose(R.T @ R, np.eye(3), atol=tol) or np.linalg.det(R) < 0.0:
+    # = np.allclose(RᵀR, I, atol=tol) (its rtol 1e-5 included) at a third of the cost
+    deviation = np.abs(R.T @ R - _EYE3)
+    if not (deviation <= tol + 1e-5 * _EYE3).all() or np.linalg.det(R) < 0.0:
         raise InvalidArgumentError(name, "must be a rotation matrix (orthonormal, det = +1)")
     return R
 

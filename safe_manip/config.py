@@ -62,7 +62,8 @@ class ControllerConfig:
             field, Algorithm 1, as a baseline).
         solver: a ``qpsolvers`` backend name; ``"osqp"`` by default.
         fast_path: with ``solver == "osqp"``, keep a persistent OSQP workspace and update it each
-            tick instead of a fresh setup through qpsolvers.
+            tick instead of a fresh setup through qpsolvers; with ``solver == "daqp"``, call
+            DAQP directly (the fastest exact solve of the tick, see the README's benchmark).
         probe_amplitude: size of each translational probe motion [m] (Algorithm 1's
             initialisation).
         probe_rotation: size of each rotational probe motion [rad].

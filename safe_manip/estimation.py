@@ -22,6 +22,8 @@ from .spatial import stiffness_alpha, weighted_wrench_norm
 FIT_TIME_CONSTANT = 0.05
 #: A change needs a residual this many times the sensor noise's power (besides ρ).
 NOISE_FACTOR = 10.0
+#: Rate per tick of the running mean of the excitation's scale (~0.2 s).
+EXCITATION_RATE = 5e-3
 #: A residual more than this many times the change K̂ predicts (plus noise) is not fitted.
 GATE = 5.0
 
@@ -90,6 +92,9 @@ class StiffnessEstimator(abc.ABC):
     def settled(self) -> bool:
         """Whether :attr:`stiffness` is a settled estimate of the local K (worth classifying)."""
         return self.ready
+
+    def request_exploration(self) -> None:  # noqa: B027
+        """Re-evaluate K where the robot is (Algorithm 2: before defining a new region)."""
 
     def excitation_twist(self, limit_gap: float) -> np.ndarray:
         """Excitation to superpose this tick (6,), given the margin h(w_e) [N] (default none)."""
@@ -312,6 +317,8 @@ class RecursiveLeastSquares(StiffnessEstimator):
         # Increments that mix both sides of a change: the sensor filter's window plus the lag.
         self._flush = config.wrench_filter_window + self._lag
         self.changes = 0  #: changes of the environment detected so far
+        self.reevaluations = 0  #: explorations requested by the atlas (unmatched poses)
+        self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
         self._scale = 1.0 / np.array(
             [config.excitation_amplitude] * 3 + [config.excitation_rotation] * 3
         )
@@ -345,8 +352,19 @@ class RecursiveLeastSquares(StiffnessEstimator):
 
     @property
     def settled(self) -> bool:
-        # the second half of an exploration: the straddling data are out and K̂ has converged
-        return self.ready and self._updates >= self._explore_until - self._settle // 2
+        # Not in the first half of an exploration (the straddling data are out and K̂ has
+        # converged by the second), nor while the excitation is scaled down near the limit:
+        # then only the motion informs K̂, and only along itself.
+        converged = self._updates >= self._explore_until - self._settle // 2
+        excited = self._excitation is None or (
+            self._excitation_level >= 0.5 * self._config.excitation_floor
+        )
+        return self.ready and converged and excited
+
+    def request_exploration(self) -> None:
+        if self.ready and not self.exploring:
+            self._start_exploring()
+            self.reevaluations += 1
 
     @property
     def misfit(self) -> float:
@@ -367,6 +385,7 @@ class RecursiveLeastSquares(StiffnessEstimator):
         band = 0.2 * self._config.w_max
         uncertainty = self.uncertainty if self.ready and not self.exploring else 1.0
         scale = adaptive_scale(limit_gap, band, uncertainty, self._config.excitation_floor)
+        self._excitation_level += EXCITATION_RATE * (scale - self._excitation_level)
         return scale * self._excitation.twist(self._tick)
 
     def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
@@ -435,6 +454,7 @@ class RecursiveLeastSquares(StiffnessEstimator):
             self._gated += 1
             if self._gated == 1 and not self.exploring:
                 self._start_exploring()  # something K̂ cannot explain: slow down at once
+                self.changes += 1
             if self._gated <= self._flush:
                 return True
         else:
@@ -453,12 +473,12 @@ class RecursiveLeastSquares(StiffnessEstimator):
         ):
             self._P = self._p0 * np.eye(6)  # adapt at once: the old K̂ no longer holds
             self._start_exploring()
+            self.changes += 1
         return False
 
     def _start_exploring(self) -> None:
         self._explore_until = self._updates + self._settle
         self._flush_until = self._updates + self._flush
-        self.changes += 1
 
 
 def make_estimator(config: ControllerConfig) -> StiffnessEstimator:

@@ -22,7 +22,7 @@ from .estimation import EnergyTracker, LagCompensator, StiffnessEstimator, make_
 from .exceptions import InvalidArgumentError, SafeManipError
 from .planning.potential import potential_twist
 from .planning.qp import DEFAULT_ALPHA, build_qp, symmetric_psd_part, task_weights
-from .planning.solvers import OsqpWorkspace, SolveStatus, solve_reference
+from .planning.solvers import DaqpWorkspace, OsqpWorkspace, SolveStatus, solve_reference
 from .robot import Puma560
 from .spatial import pose_error, stiffness_alpha, weighted_wrench_norm
 
@@ -152,9 +152,10 @@ class SafeManipulator:
         self._lag = LagCompensator(self.config.wrench_filter_window)
         self._last_wrench: np.ndarray | None = None
         self._rejected = 0
-        self._workspace = (
-            OsqpWorkspace() if self.config.solver == "osqp" and self.config.fast_path else None
-        )
+        # Fast paths: a persistent OSQP workspace, or DAQP called directly.
+        fast = self.config.fast_path
+        self._workspace = OsqpWorkspace() if fast and self.config.solver == "osqp" else None
+        self._daqp = DaqpWorkspace() if fast and self.config.solver == "daqp" else None
         self.atlas = StiffnessAtlas()
         self._classify_every = max(1, round(self.config.classify_period / self.config.dt))
         self._ticks = 0
@@ -274,14 +275,16 @@ class SafeManipulator:
         alpha = self._alpha(K)
         w = self._lag.correct(w, K)  # the sensor filter's lag, undone with K̂
         self._ticks += 1
-        # Algorithm 2, decimated; not while K̂ is being re-identified after a change (it is
-        # between two regions' stiffnesses then and would found a spurious region).
+        # Algorithm 2, decimated, on settled estimates only (not while K̂ is re-identified
+        # after a change: it is between two regions' stiffnesses then and would found a
+        # spurious region).
         if self._ticks % self._classify_every == 0 and self.estimator.settled:
             self.atlas.update(pose, K, w)
         region = self.atlas.active
         constraint = region.constraint if region is not None else None
         w_lim = (1.0 - self.config.safety_margin) * self.config.w_max
-        excitation = self.estimator.excitation_twist(w_lim - weighted_wrench_norm(w, alpha))
+        weighted = weighted_wrench_norm(w, alpha)
+        excitation = self.estimator.excitation_twist(w_lim - weighted)
         # (the potential-field baseline has no notion of slowing down to re-identify K)
         exploring = self.estimator.exploring and self.config.planner == "qp"
         tick = build_qp(
@@ -295,7 +298,7 @@ class SafeManipulator:
             excitation=excitation,
             speed_scale=self.config.explore_speed if exploring else 1.0,
         )
-        ratio = weighted_wrench_norm(w, alpha) / self.config.w_max
+        ratio = weighted / self.config.w_max
         task_error = float(np.linalg.norm(task_weights(alpha) * tick.pose_error))
         info: dict[str, Any] = {
             "alpha": alpha,
@@ -314,11 +317,12 @@ class SafeManipulator:
             if not np.all(np.isfinite(twist)):
                 twist, solved_status = np.zeros(6), SolveStatus.FAILED
         else:
-            outcome = (
-                self._workspace.solve(tick)
-                if self._workspace is not None
-                else solve_reference(tick, self.config.solver)
-            )
+            if self._workspace is not None:
+                outcome = self._workspace.solve(tick)
+            elif self._daqp is not None:
+                outcome = self._daqp.solve(tick)
+            else:
+                outcome = solve_reference(tick, self.config.solver)
             twist, slack, solved_status = outcome.twist, outcome.slack, outcome.status
             solve_time, message, limit_active = (
                 outcome.solve_time,

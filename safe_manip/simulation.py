@@ -77,6 +77,8 @@ class Episode:
         solve_time: QP solve time (N,) [s]. tick_time: wall time of ``step()`` (N,) [s].
         name, planner, solver, w_max: run metadata.
         qp: each tick's ``qpsolvers.Problem`` when simulated with ``record_qp=True``.
+        atlas: the controller's :class:`~safe_manip.StiffnessAtlas` at the end of the run (the
+            stiffness regions it found; not saved by :meth:`save`).
     """
 
     t: np.ndarray
@@ -104,6 +106,7 @@ class Episode:
     solver: str = "osqp"
     w_max: float = 25.0
     qp: list[Any] = field(default_factory=list, repr=False)
+    atlas: Any = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -319,8 +322,10 @@ def simulate(
         pose_world = robot.fk(q)
         pose_task = task_frame.actInv(pose_world)
         states = env.states(pose_task)
-        w_task = np.sum([s.wrench for s in states], axis=0)
-        K_task = np.sum([s.stiffness for s in states], axis=0)
+        w_task, K_task = np.zeros(6), np.zeros((6, 6))
+        for state in states:
+            w_task += state.wrench
+            K_task += state.stiffness
         w_true = rotate_screw(w_task, task_to_world)
         measured = sensor.measure(w_true)
         tick_start = time.perf_counter()
@@ -370,4 +375,5 @@ def simulate(
         solver=config.solver,
         w_max=config.w_max,
         qp=qps,
+        atlas=manip.atlas,
     )

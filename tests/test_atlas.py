@@ -64,6 +64,56 @@ def test_eq14_match_is_sign_free_and_scale_aware():
     assert not screws_match(s, 2.0 * s, 0.25)
 
 
+def test_a_repeated_eigenvalue_matches_in_any_basis_of_its_eigenspace():
+    """Two equal stiffnesses (a hinge's 2000, 2000 N/m): an estimate may return any basis of
+    their plane; Eq. 14 per vector fails for a basis turned by 30°, the eigenspace form not."""
+    turn = pin.exp3(np.array([0.0, 0.0, np.radians(30.0)]))
+    region = np.zeros((6, 3))
+    region[:3, :3] = np.diag([2000.0, 2000.0, 4000.0])
+    local = region.copy()
+    local[:3, :2] = turn @ region[:3, :2]
+    assert screws_match(region, local, 0.25)
+    distinct = region.copy()
+    distinct[1, 1] = 1000.0  # no longer repeated: the direction counts again
+    turned = distinct.copy()
+    turned[:3, :2] = turn @ distinct[:3, :2]
+    assert not screws_match(distinct, turned, 0.25)
+
+
+def test_soft_axes_are_compared_to_the_estimate_accuracy():
+    """A 30 N/m axis among 800 N/m ones, off by 30° (an estimate's error of a few % of ‖K‖):
+    Eq. 14 as written rejects it; with the accuracy floor (10 % of the stiffest) it matches,
+    and a stiff axis off by as much still does not."""
+    tilt = pin.exp3(np.array([np.radians(30.0), 0.0, 0.0]))
+    turn = pin.exp3(np.array([0.0, 0.0, np.radians(30.0)]))
+    region = np.zeros((6, 3))
+    region[:3, :3] = np.diag([800.0, 400.0, 30.0])
+    soft = region.copy()
+    soft[:3, 2] = tilt @ region[:3, 2]
+    assert not screws_match(region, soft, 0.25)
+    assert screws_match(region, soft, 0.25, floor=0.1)
+    stiff = region.copy()
+    stiff[:3, 0] = turn @ region[:3, 0]
+    assert not screws_match(region, stiff, 0.25, floor=0.1)
+
+
+# Issue 5's acceptance (paper section VI.B) on the online estimate in closed loop, each
+# problem's default sensor noise and filter.
+@pytest.mark.parametrize(
+    ("name", "labels"),
+    [
+        ("regions", ["linear_spring", "membrane", "flexible_hinge"]),
+        ("line_spring", ["linear_spring"]),
+        ("flexible_hinge", ["flexible_hinge"]),
+        ("membrane", ["membrane"]),
+    ],
+)
+def test_the_online_atlas_finds_each_region_once(name, labels):
+    episode = sm.simulate(sm.load_problem(f"problems/{name}.toml"))
+    assert episode.reached_goal
+    assert episode.atlas.labels == labels
+
+
 def test_bad_stiffness_is_named():
     with pytest.raises(sm.InvalidArgumentError, match="`stiffness`"):
         StiffnessAtlas().update(pin.SE3.Identity(), np.full((6, 6), np.nan))

@@ -72,6 +72,18 @@ def test_triangle_goal_b_stops_short_and_holds_at_the_limit():
     assert ep.task_error[binding[0]] < ep.task_error[moving[0]]
 
 
+def test_daqp_fast_path_closes_the_loop_like_osqp():
+    """solver="daqp" (DAQP called directly) on goal B, files' defaults: as safe as OSQP, and
+    it stops where OSQP does."""
+    pytest.importorskip("daqp")
+    problem = sm.load_problem("problems/triangle_goal_b.toml")
+    daqp = sm.simulate(problem, solver="daqp")
+    osqp = episode("triangle_goal_b", setup="defaults")
+    _assert_safe(daqp)
+    assert not daqp.reached_goal
+    assert abs(daqp.position_error[-1] - osqp.position_error[-1]) < 1e-3  # [m]
+
+
 @pytest.mark.parametrize("name", ["line_spring", "flexible_hinge", "membrane", "regions"])
 def test_shipped_problems_reach_their_goals_safely(name):
     ep = episode(name)

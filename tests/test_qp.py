@@ -281,3 +281,17 @@ def test_nominal_twist_moves_straight_in_pose_space(speed_scale):
     direction = tick.pose_error / np.max(np.abs(tick.pose_error) / bound)
     assert np.allclose(twist, speed_scale * direction, rtol=2e-3, atol=1e-7)
     assert np.max(np.abs(twist) / bound) == pytest.approx(speed_scale, rel=2e-3)
+
+
+def test_daqp_fast_path_matches_the_osqp_fast_path(recorded_ticks):
+    """DAQP called directly (``solver="daqp"``) solves the same ticks to the same twists."""
+    pytest.importorskip("daqp")
+    from safe_manip.planning.solvers import DaqpWorkspace
+
+    osqp, daqp = OsqpWorkspace(), DaqpWorkspace()
+    worst = 0.0
+    for tick in recorded_ticks:
+        a, b = osqp.solve(tick), daqp.solve(tick)
+        assert b.status is SolveStatus.OPTIMAL
+        worst = max(worst, float(np.abs(a.twist - b.twist).max()))
+    assert worst <= 1e-6

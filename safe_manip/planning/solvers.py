@@ -26,6 +26,11 @@ try:  # OSQP is a runtime dependency, but keep the failure actionable.
 except ImportError:  # pragma: no cover
     _osqp = None
 
+try:  # DAQP (a dual active-set solver) is optional: pip install daqp
+    import daqp as _daqp
+except ImportError:  # pragma: no cover - optional
+    _daqp = None
+
 #: Constraint violation [N or m/s] tolerated after a solve before the answer is shrunk.
 FEASIBILITY_TOL = 1e-6
 
@@ -347,3 +352,40 @@ class OsqpWorkspace:
         if not self.polished:
             outcome.message = outcome.message or "osqp: polishing failed, ADMM answer used"
         return outcome
+
+
+class DaqpWorkspace:
+    """The tick QP solved exactly by DAQP's dual active-set method, called directly.
+
+    ``ControllerConfig(solver="daqp")`` with ``fast_path``: on this 7-variable QP an
+    active-set solve is exact and takes a bounded number of iterations, where ADMM needs
+    hundreds at the wrench limit's degenerate active set (solve ~11 µs against OSQP's ~135 µs
+    on the goal-B replay, the same twists to 1e-15). The same variable scaling and the same
+    verification and fallbacks as :class:`OsqpWorkspace` apply. Simple bounds go to DAQP as
+    such; of the two-sided trust region only one side is a row, with both bounds.
+
+    Raises:
+        InvalidArgumentError: if daqp is not installed.
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        if _daqp is None:  # pragma: no cover - optional dependency
+            raise InvalidArgumentError("solver", "daqp is not installed (pip install daqp)")
+        self.settings = settings
+
+    def solve(self, tick: TickQP) -> SolveOutcome:
+        p = scaled_qp(tick)
+        rows = np.ascontiguousarray(p.G[: 1 + N_TWIST])  # the limit row, Γ₆K̂dt (upper side)
+        upper = np.concatenate([p.ub, p.h[: 1 + N_TWIST]])
+        lower = np.concatenate([p.lb, [-np.inf], -p.h[1 + N_TWIST :]])
+        np.clip(upper, -1e30, 1e30, out=upper)  # DAQP takes ±1e30 as "no bound"
+        np.clip(lower, -1e30, 1e30, out=lower)
+        start = time.perf_counter()
+        try:
+            x, _, flag, _ = _daqp.solve(p.P, p.q, rows, upper, lower, **self.settings)
+        except Exception as exc:  # never let a backend error reach the control loop
+            return _finish(tick, None, time.perf_counter() - start, f"daqp raised {exc!r}")
+        elapsed = time.perf_counter() - start
+        if flag < 1:
+            return _finish(tick, None, elapsed, f"daqp exit flag {flag}")
+        return _finish(tick, np.asarray(x, dtype=float) / p.d, elapsed, "")
