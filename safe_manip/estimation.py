@@ -93,9 +93,6 @@ class StiffnessEstimator(abc.ABC):
         """Whether :attr:`stiffness` is a settled estimate of the local K (worth classifying)."""
         return self.ready
 
-    def request_exploration(self) -> None:  # noqa: B027
-        """Re-evaluate K where the robot is (Algorithm 2: before defining a new region)."""
-
     def excitation_twist(self, limit_gap: float) -> np.ndarray:
         """Excitation to superpose this tick (6,), given the margin h(w_e) [N] (default none)."""
         return np.zeros(6)
@@ -317,7 +314,6 @@ class RecursiveLeastSquares(StiffnessEstimator):
         # Increments that mix both sides of a change: the sensor filter's window plus the lag.
         self._flush = config.wrench_filter_window + self._lag
         self.changes = 0  #: changes of the environment detected so far
-        self.reevaluations = 0  #: explorations requested by the atlas (unmatched poses)
         self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
         self._scale = 1.0 / np.array(
             [config.excitation_amplitude] * 3 + [config.excitation_rotation] * 3
@@ -360,11 +356,6 @@ class RecursiveLeastSquares(StiffnessEstimator):
             self._excitation_level >= 0.5 * self._config.excitation_floor
         )
         return self.ready and converged and excited
-
-    def request_exploration(self) -> None:
-        if self.ready and not self.exploring:
-            self._start_exploring()
-            self.reevaluations += 1
 
     @property
     def misfit(self) -> float:
