@@ -212,6 +212,8 @@ def configurations(base: sm.ControllerConfig, solvers: list[str]) -> dict[str, A
         "osqp-fast": dataclasses.replace(base, solver="osqp", fast_path=True),
         "osqp": dataclasses.replace(base, solver="osqp", fast_path=False),
     }
+    if "daqp" in qpsolvers.available_solvers:  # the other fast path: DAQP called directly
+        configs["daqp-fast"] = dataclasses.replace(base, solver="daqp", fast_path=True)
     for solver in solvers:
         if solver in qpsolvers.available_solvers:
             configs[solver] = dataclasses.replace(base, solver=solver, fast_path=False)
@@ -287,7 +289,8 @@ def markdown(results: dict[str, Any]) -> str:
     for r in results["step"].values():
         s, v = r["step_us"], r["solve_us"]
         statuses = ", ".join(f"{k} {n}" for k, n in r["statuses"].items())
-        path = "persistent workspace" if r["fast_path"] else "qpsolvers"
+        fast = "persistent workspace" if r["solver"] == "osqp" else "called directly"
+        path = fast if r["fast_path"] else "qpsolvers"
         lines.append(
             f"| {r['solver']} ({path}) | {r['ticks']} "
             f"| {_fmt(s['median'])} | {_fmt(s['p95'])} | {_fmt(s['p99'])} | {_fmt(s['mean'])} "
