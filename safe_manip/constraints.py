@@ -176,6 +176,18 @@ class AxisSet:
         x = (max(lo, 0.0) + th.gamma_c) / (max(hi, 0.0) + th.gamma_c)
         return _log_score(x / th.similar, 1.0 / th.similar)
 
+    @property
+    def translational_block(self) -> np.ndarray:
+        """K's translational block (3, 3) in K's units, rebuilt from the decomposition
+        (the block does not depend on the reference point)."""
+        s = self.screws
+        try:
+            K = (s.vectors * s.values) @ np.linalg.inv(s.vectors)
+        except np.linalg.LinAlgError:  # defective: fall back to the symmetric reading
+            K = (s.vectors * s.values) @ s.vectors.T
+        block = np.real(K[:3, :3])
+        return 0.5 * (block + block.T)
+
     def stiffness_along(self, i: int) -> float:
         """Stiffness of axis i in SI: [N/m] for a translational, [N·m/rad] for a rotational axis.
 
@@ -337,14 +349,17 @@ class LinearSpringConstraint(LibraryConstraint):
         i = axes.rigid[0]
         confidence = min(axes.contrast(), axes.purity(i))
         across = axes.of_motion(axes.compliant, "translation")
-        across_k = 0.0
         if len(across) >= 2:
             a, b = sorted(across, key=lambda j: -axes.ratios[j])[:2]
             confidence = min(confidence, axes.similarity(a, b))
-            across_k = 0.5 * (axes.stiffness_along(a) + axes.stiffness_along(b))
         if confidence <= 0.0:
             return None
         line = axes.screws.lines[i]
+        # Across the line from K's translational block, not from the compliant axes: when the
+        # transverse stiffness is close to a rotational one (line spring: 80 N/m against
+        # 0.19 N·m/rad / L²), an estimate's eigenvectors mix the two into "screw" axes.
+        plane = np.eye(3) - np.outer(line.direction, line.direction)
+        across_k = axes.si_stiffness(0.5 * float(np.trace(plane @ axes.translational_block)), True)
         return self._match(
             confidence,
             _oriented(line.direction),

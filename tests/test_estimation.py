@@ -308,6 +308,9 @@ def test_constraint_recognised_from_the_online_estimate(name, kind, axis):
     estimate = sm.classify(episode.stiffness_estimate[last_probe + 1])
     assert estimate.kind == kind
     assert np.degrees(sm.axis_angle(estimate.axis, axis)) <= 5.0
+    if kind == "linear_spring":  # 2 T / L = 80 N/m across (problem file), 1617 N/m along
+        assert estimate.parameters["transverse_stiffness"] == pytest.approx(80.0, rel=0.15)
+        assert estimate.parameters["stiffness"] == pytest.approx(1617.0, rel=0.05)
     if kind == "flexible_hinge":
         # the true hinge line: parallel to x through (0, −0.1, 0) of the task frame
         gripper = episode.pose[last_probe + 1][:3, 3]  # K̂'s reference point, task frame
