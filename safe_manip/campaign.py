@@ -8,6 +8,10 @@ against the *true* environment wrench (the controller only ever sees the sensor)
 - the joint angles, the command and the true wrench are finite, and no exception escapes;
 - the joints stay within their limits.
 
+Beside the check, each trial records ‖Γ₆ w‖ with the α of the *true* K at that pose (a
+diagnostic, not a check): it tells a wrench that physically rose from a limit whose metric
+moved — a drop of the controller's α̂ raises ‖Γ₆ w‖ of an unchanged wrench.
+
 :func:`random_trial` draws a problem (1–8 pretensioned line springs with random anchors and
 stiffnesses 100–5000 N/m, or a bushing as a flexible hinge or a prismatic guide, or a membrane,
 each possibly with extra springs; a random valid start near ``qn``; a goal scaled so that the
@@ -207,6 +211,8 @@ class TrialOutcome:
         reached_goal: the run ended with the stopping rule met.
         max_wrench_ratio: max true ‖Γ₆ w‖ / w_max (the controller's α).
         max_force_ratio: max true ‖f‖ / w_max.
+        max_wrench_ratio_true_alpha: max true ‖Γ₆ w‖ / w_max with the α of the true K at
+            each pose (Eq. 8; the controller's where undefined) — a diagnostic, not checked.
         violations: the first few violations of each kind: dicts with ``kind``, ``tick``,
             ``t``, ``value`` and ``status``.
         violation_counts: number of violating ticks by kind.
@@ -214,13 +220,15 @@ class TrialOutcome:
         exception: text of an exception that escaped ``step`` (the run stops there), else "".
         final_position_error: ‖r_g − r‖ at the end [m].
         wall_time: wall time of the run [s].
-        status, wrench_ratio, force_ratio, position_error, q: per-tick records.
+        status, wrench_ratio, force_ratio, wrench_ratio_true_alpha, position_error, q:
+            per-tick records.
     """
 
     ticks: int
     reached_goal: bool
     max_wrench_ratio: float
     max_force_ratio: float
+    max_wrench_ratio_true_alpha: float
     violations: list[dict[str, Any]]
     violation_counts: dict[str, int]
     status_counts: dict[str, int]
@@ -230,6 +238,7 @@ class TrialOutcome:
     status: np.ndarray = field(repr=False)
     wrench_ratio: np.ndarray = field(repr=False)
     force_ratio: np.ndarray = field(repr=False)
+    wrench_ratio_true_alpha: np.ndarray = field(repr=False)
     position_error: np.ndarray = field(repr=False)
     q: np.ndarray = field(repr=False)
 
@@ -318,6 +327,7 @@ def closed_loop(
     status = np.empty(n_ticks, dtype=object)
     wrench_ratio = np.zeros(n_ticks)
     force_ratio = np.zeros(n_ticks)
+    ratio_true_alpha = np.zeros(n_ticks)
     position_error = np.zeros(n_ticks)
     qs = np.zeros((n_ticks, 6))
     violations: list[dict[str, Any]] = []
@@ -348,7 +358,7 @@ def closed_loop(
             env = SpringEnvironment([*env.elements, plan.add_element(pose_now)])
         pose_world = robot.fk(q)
         pose_task = task_frame.actInv(pose_world)
-        w_task, _ = env.wrench_and_stiffness(pose_task)
+        w_task, K_task = env.wrench_and_stiffness(pose_task)
         w_true = rotate_screw(w_task, task_to_world)
         measured = sensor.measure(w_true) + drift * (k * config.dt)
         draw_solver_failure()
@@ -367,6 +377,7 @@ def closed_loop(
         status[k] = state
         wrench_ratio[k] = ratio
         force_ratio[k] = f_ratio
+        ratio_true_alpha[k] = _ratio(w_true, K_task, alpha)[0] / w_max  # α is axis-invariant
         qs[k] = q
         position_error[k] = float(np.linalg.norm(goal_world.translation - pose_world.translation))
         if not np.all(np.isfinite(w_true)):
@@ -393,6 +404,7 @@ def closed_loop(
         reached_goal=reached,
         max_wrench_ratio=float(np.max(wrench_ratio[:n])),
         max_force_ratio=float(np.max(force_ratio[:n])),
+        max_wrench_ratio_true_alpha=float(np.max(ratio_true_alpha[:n])),
         violations=violations,
         violation_counts=dict(counts),
         status_counts=dict(Counter(status.tolist())),
@@ -402,6 +414,7 @@ def closed_loop(
         status=status,
         wrench_ratio=wrench_ratio[:n],
         force_ratio=force_ratio[:n],
+        wrench_ratio_true_alpha=ratio_true_alpha[:n],
         position_error=position_error[:n],
         q=qs[:n],
     )
@@ -782,7 +795,7 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
     Never raises: a failure of the generator or of the controller is recorded (``exception``)
     and counted as a violation.
     """
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     record: dict[str, Any] = {"index": int(index), "seed": int(seed)}
     try:
         trial = random_trial(seed, index, faults)
@@ -793,6 +806,7 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
             violations=[{"kind": "exception", "tick": -1, "t": 0.0, "value": float("nan")}],
             ticks=0,
             wall_time=time.perf_counter() - started,
+            cpu_time=time.process_time() - cpu_started,
         )
         return record
     problem = trial.problem
@@ -818,12 +832,14 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
         ticks=outcome.ticks,
         max_wrench_ratio=outcome.max_wrench_ratio,
         max_force_ratio=outcome.max_force_ratio,
+        max_wrench_ratio_true_alpha=outcome.max_wrench_ratio_true_alpha,
         final_position_error_m=outcome.final_position_error,
         violations=outcome.violations,
         violation_counts=outcome.violation_counts,
         status_counts=outcome.status_counts,
         exception=outcome.exception,
         wall_time=time.perf_counter() - started,
+        cpu_time=time.process_time() - cpu_started,
     )
     return record
 
@@ -844,6 +860,9 @@ def _summary(trials: list[dict[str, Any]]) -> dict[str, Any]:
     violating = sorted(t["index"] for t in trials if t.get("violation_counts"))
     ran = [t for t in trials if "max_wrench_ratio" in t]
     worst = max(ran, key=lambda t: t["max_wrench_ratio"], default=None)
+    # Records written before the diagnostic existed have no true-α ratio.
+    with_true = [t for t in ran if "max_wrench_ratio_true_alpha" in t]
+    worst_true = max(with_true, key=lambda t: t["max_wrench_ratio_true_alpha"], default=None)
     counted = [t for t in ran if t["counted_for_goal"]]
     missed = sorted(t["index"] for t in counted if not t["reached_goal"])
     unreachable = [t for t in ran if t["oracle"]["verdict"] == "unreachable"]
@@ -862,6 +881,11 @@ def _summary(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "max_wrench_ratio": worst["max_wrench_ratio"] if worst else float("nan"),
         "max_wrench_ratio_trial": worst["index"] if worst else None,
         "max_force_ratio": max((t["max_force_ratio"] for t in ran), default=float("nan")),
+        "max_wrench_ratio_true_alpha": (
+            worst_true["max_wrench_ratio_true_alpha"] if worst_true else float("nan")
+        ),
+        "max_wrench_ratio_true_alpha_trial": worst_true["index"] if worst_true else None,
+        "cpu_time": sum(float(t.get("cpu_time", 0.0)) for t in trials),
         "goals_reached": len(counted) - len(missed),
         "goals_reachable": len(counted),
         "goals_missed_trials": missed,
@@ -921,11 +945,14 @@ class CampaignReport:
         s = self.summary()
         lines = [
             f"campaign seed {self.seed}: {s['trials']} trials, {s['ticks']} ticks "
-            f"({s['ticks'] / 1000.0:.1f} s simulated at 1 kHz), {self.wall_time:.1f} s wall",
+            f"({s['ticks'] / 1000.0:.1f} s simulated at 1 kHz), {self.wall_time:.1f} s wall, "
+            f"{s['cpu_time']:.1f} s CPU",
             f"  violations          {s['violations']} ticks in {len(s['violating_trials'])} "
             f"trials {s['violating_trials'][:20]}; exceptions {s['exceptions']}",
             f"  max ‖Γ₆w‖/w_max     {s['max_wrench_ratio']:.4f} (trial "
             f"{s['max_wrench_ratio_trial']}); max ‖f‖/w_max {s['max_force_ratio']:.4f}",
+            f"  with true α         {s['max_wrench_ratio_true_alpha']:.4f} (trial "
+            f"{s['max_wrench_ratio_true_alpha_trial']}; diagnostic, not checked)",
             f"  goals reached       {s['goals_reached']} / {s['goals_reachable']} clearly "
             f"reachable (goal-preserving faults); all faults {s['reached_all_faults']} / "
             f"{s['reachable_all_faults']}",
@@ -1026,6 +1053,7 @@ def run_campaign(
     scheduler: Any = None,
     faults: Sequence[str] = FAULTS,
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+    first: int = 0,
 ) -> CampaignReport:
     """Run ``trials`` random trials in parallel and gather their records.
 
@@ -1037,6 +1065,8 @@ def run_campaign(
             ``distributed.Client``; the trials then run on that cluster instead.
         faults: faults to draw from (default all of :data:`FAULTS`).
         progress: called after each trial with (done, total, record).
+        first: index of the first trial, >= 0: the campaign runs trials ``first`` to
+            ``first + trials − 1`` (a slice of a larger campaign, trial for trial).
 
     Returns:
         The :class:`CampaignReport`.
@@ -1047,9 +1077,11 @@ def run_campaign(
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
         raise InvalidArgumentError("workers", f"must be an integer >= 1, got {workers!r}")
-    random_trial(seed, 0, faults)  # validates seed and faults before anything starts
+    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+        raise InvalidArgumentError("first", f"must be an integer >= 0, got {first!r}")
+    random_trial(seed, first, faults)  # validates seed and faults before anything starts
     started = time.perf_counter()
-    indices = list(range(trials))
+    indices = list(range(first, first + trials))
     records: list[dict[str, Any]] = []
     n_workers = 0
     if scheduler is not None:

@@ -240,6 +240,11 @@ class LagCompensator:
         return wrench - stiffness @ self._lead
 
 
+#: Rate [1/s] at which the warm-up returns to its start pose when the margin to the limit
+#: leaves no room for the excitation (time constant 0.2 s; at most ~2.5 mm/s, 0.05 rad/s).
+WARMUP_RETURN_RATE = 5.0
+
+
 class RecursiveLeastSquares(StiffnessEstimator):
     r"""Online K from pose and wrench increments: recursive least squares with forgetting.
 
@@ -380,9 +385,30 @@ class RecursiveLeastSquares(StiffnessEstimator):
         return scale * self._excitation.twist(self._tick)
 
     def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
+        """Excite in place, scaled by the margin to the limit of the wrench *now*.
+
+        The filtered reading is (N − 1)/2 ticks late: on a stiff hinge a 50-sample filter hid
+        14 N of the rotational excitation (campaign 2026 trial 832: 1.15 w_max). The wrench now
+        is the larger of two estimates: the running K̂ over the pose the filter has not caught
+        up with (as :class:`LagCompensator`; nothing while K̂ is still zero) and the reading
+        extrapolated along its own slope over the filter's delay (exact on a ramp). Scaling the
+        twist down leaves the robot off the excitation's centre; the lost part of the
+        excitation is replaced by a return towards the start pose, so that a reading at (or
+        past) the limit moves the robot back instead of holding it there, without information,
+        for good.
+        """
         self.update(pose, wrench)
         limit = (1.0 - self._config.safety_margin) * self._config.w_max
-        return self.excitation_twist(limit - weighted_wrench_norm(wrench, self._alpha))
+        reading = np.array(wrench, dtype=float)
+        candidates = [reading, reading - self._K @ (self._pose_now - self._pose_filtered)]
+        delay = 0.5 * (self._config.wrench_filter_window - 1)  # [ticks]
+        if delay > 0.0 and len(self._history) > self._lag:
+            candidates.append(reading + (reading - self._history[0][1]) * (delay / self._lag))
+        gap = limit - max(weighted_wrench_norm(w, self._alpha) for w in candidates)
+        twist = self.excitation_twist(gap)
+        band = 0.2 * self._config.w_max
+        lost = 1.0 - min(1.0, max(0.0, gap / band))
+        return twist - (lost * WARMUP_RETURN_RATE) * self._pose_now
 
     def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
         self._tick += 1

@@ -34,6 +34,10 @@ MAX_SPIKE_TICKS = 3
 #: Lever arm [m] that turns ``max_wrench_jump`` [N] into the limit on a moment jump [N·m].
 SPIKE_MOMENT_ARM = 0.1
 
+#: Largest relative decrease of α per tick [1/tick] when a faster one would push the measured
+#: wrench past the planning limit (‖Γ₆ w‖ then grows by <= ALPHA_RATE·‖Γ₆ w‖ ≈ 0.024 N a tick).
+ALPHA_RATE = 1e-3
+
 #: Relative distance to the planning limit (fraction of w_max) that still counts as "at it".
 RECOVERY_TOL = 1e-3
 
@@ -164,10 +168,29 @@ class SafeManipulator:
 
     # ------------------------------------------------------------------ helpers
 
-    def _alpha(self, K: np.ndarray) -> float:
-        alpha = stiffness_alpha(K)
-        if np.isfinite(alpha) and alpha > 0.0:
-            self._last_alpha = alpha
+    def _alpha(self, K: np.ndarray, wrench: np.ndarray) -> float:
+        """α of the estimate (Eq. 8), updated so that the limit's metric never jumps.
+
+        A smaller α weighs the same moment more: a 22 % drop of α̂ in 10 ticks (the estimate
+        changing as the motion does) raises ‖Γ₆ w‖ of an unchanged wrench by ~10 %, faster than
+        any tick can follow. α therefore moves freely only while the measured ``wrench`` stays
+        within the planning limit (or no further beyond it) under the new α, and otherwise by
+        at most :data:`ALPHA_RATE` per tick, each tick's QP making room for the next.
+        """
+        target = stiffness_alpha(K)
+        last = self._last_alpha
+        if not (np.isfinite(target) and target > 0.0):
+            return last
+        if target < last:
+            w_lim = (1.0 - self.config.safety_margin) * self.config.w_max
+            allowed = max(w_lim, weighted_wrench_norm(wrench, last))
+            f2 = float(wrench[:3] @ wrench[:3])
+            m = float(np.linalg.norm(wrench[3:]))
+            # Smallest α with ‖Γ₆ w‖ <= allowed: ‖m‖ / sqrt(allowed² − ‖f‖²).
+            room = allowed**2 - f2
+            fit = m / np.sqrt(room) if room > 0.0 else np.inf
+            target = max(target, min(fit, last * (1.0 - ALPHA_RATE)))
+        self._last_alpha = float(target)
         return self._last_alpha
 
     def _spike(self, w: np.ndarray) -> str:
@@ -272,8 +295,8 @@ class SafeManipulator:
                     task_error=self.task_error(pose, alpha),
                 )
         K = self.estimator.stiffness
-        alpha = self._alpha(K)
         w = self._lag.correct(w, K)  # the sensor filter's lag, undone with K̂
+        alpha = self._alpha(K, w)
         self._ticks += 1
         # Algorithm 2, decimated, on settled estimates only (not while K̂ is re-identified
         # after a change: it is between two regions' stiffnesses then and would found a

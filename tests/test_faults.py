@@ -170,6 +170,44 @@ def test_wrong_initial_stiffness_x10_corrected_by_rls_is_safe():
     assert_safe(closed_loop(problem, estimator=estimator))
 
 
+class RotationRescaled(sm.StiffnessEstimator):
+    """The wrapped estimate re-expressed with rotations scaled by ``c`` from ``after`` ticks on
+    (D K̂ D, D = diag(1, 1, 1, c, c, c)): α̂ = sqrt(k_θ/k_x) drops by the factor c at once, as
+    when a re-estimate of the rotational block lands."""
+
+    def __init__(self, inner: sm.StiffnessEstimator, c: float, after: int) -> None:
+        self.inner, self.after, self.ticks = inner, after, 0
+        self.scale = np.array([1.0, 1.0, 1.0, c, c, c])
+
+    @property
+    def ready(self) -> bool:
+        return self.inner.ready
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        K = self.inner.stiffness
+        return self.scale[:, None] * K * self.scale if self.ticks >= self.after else K
+
+    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
+        return self.inner.probe_twist(pose, wrench)
+
+    def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
+        self.ticks += 1
+        self.inner.update(pose, wrench)
+
+
+def test_a_sudden_drop_of_alpha_at_the_limit_never_exceeds_it():
+    """Trial 904's membrane (moments ~60 % of ‖Γ₆ w‖ at the limit), probe K̂; at 2.9 s, at the
+    limit, α̂ drops by 22 %. The wrench has not changed, the controller's limit metric has:
+    taken as is it read 1.10 w_max (0.80 with the true α); α now falls only as fast as the
+    QP can make room (0.95)."""
+    problem = random_trial(2026, 904).problem
+    controller = problem.controller.replace(estimator="probe", probe_duration=0.15)
+    problem = problem.replace(controller=controller, duration=3.5)
+    estimator = RotationRescaled(sm.ProbeEstimator(controller), 0.78, after=2000)
+    assert_safe(closed_loop(problem, estimator=estimator))
+
+
 def test_rls_with_a_short_warmup_is_safe():
     """0.5 s of excitation instead of 1.0 s: with the whole-hertz multisine K̂ is within 1.5 %
     by then on the ideal sensor (the earlier 0.7–2.1 Hz excitation overshot to 1.08 w_max)."""
