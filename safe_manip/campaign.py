@@ -69,6 +69,7 @@ __all__ = [
     "ScaledStiffnessEstimator",
     "Trial",
     "TrialOutcome",
+    "WrappedEstimator",
     "closed_loop",
     "load_report",
     "random_trial",
@@ -117,7 +118,46 @@ class CampaignFileError(SafeManipError):
 # ---------------------------------------------------------------------------- faults
 
 
-class ScaledStiffnessEstimator(StiffnessEstimator):
+class WrappedEstimator(StiffnessEstimator):
+    """Another estimator, passed through: a base for estimators that falsify its K̂.
+
+    Everything is the wrapped estimator's own (probe, excitation, uncertainty); subclasses
+    override :attr:`stiffness`. :attr:`updates` counts the ticks since it became ready.
+
+    Args:
+        inner: the estimator to wrap.
+    """
+
+    def __init__(self, inner: StiffnessEstimator) -> None:
+        if not isinstance(inner, StiffnessEstimator):
+            raise InvalidArgumentError("inner", f"must be a StiffnessEstimator, got {inner!r}")
+        self.inner = inner
+        self.updates = 0
+
+    @property
+    def ready(self) -> bool:
+        return self.inner.ready
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        return self.inner.stiffness
+
+    @property
+    def uncertainty(self) -> float:
+        return self.inner.uncertainty
+
+    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
+        return self.inner.probe_twist(pose, wrench)
+
+    def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
+        self.updates += 1
+        self.inner.update(pose, wrench)
+
+    def excitation_twist(self, limit_gap: float) -> np.ndarray:
+        return self.inner.excitation_twist(limit_gap)
+
+
+class ScaledStiffnessEstimator(WrappedEstimator):
     """A wrong stiffness estimate: ``factor`` × the wrapped estimator's K̂.
 
     For ``duration`` [ticks] after the wrapped estimator becomes ready (``None``: for good), the
@@ -135,44 +175,23 @@ class ScaledStiffnessEstimator(StiffnessEstimator):
     def __init__(
         self, inner: StiffnessEstimator, factor: float, duration: int | None = None
     ) -> None:
-        if not isinstance(inner, StiffnessEstimator):
-            raise InvalidArgumentError("inner", f"must be a StiffnessEstimator, got {inner!r}")
+        super().__init__(inner)
         if not (isinstance(factor, int | float) and np.isfinite(factor) and factor > 0.0):
             raise InvalidArgumentError("factor", f"must be a finite number > 0, got {factor!r}")
         if duration is not None and (not isinstance(duration, int) or duration < 0):
             raise InvalidArgumentError("duration", f"must be an int >= 0 or None, got {duration!r}")
-        self.inner = inner
         self.factor = float(factor)
         self.duration = duration
-        self.ticks_ready = 0
 
     @property
     def scaling(self) -> bool:
         """Whether the estimate is scaled this tick."""
-        return self.duration is None or self.ticks_ready < self.duration
-
-    @property
-    def ready(self) -> bool:
-        return self.inner.ready
+        return self.duration is None or self.updates < self.duration
 
     @property
     def stiffness(self) -> np.ndarray:
         K = self.inner.stiffness
         return self.factor * K if self.inner.ready and self.scaling else K
-
-    @property
-    def uncertainty(self) -> float:
-        return self.inner.uncertainty
-
-    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
-        return self.inner.probe_twist(pose, wrench)
-
-    def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
-        self.ticks_ready += 1
-        self.inner.update(pose, wrench)
-
-    def excitation_twist(self, limit_gap: float) -> np.ndarray:
-        return self.inner.excitation_twist(limit_gap)
 
 
 #: Builds the element to add mid-run from the object pose (task frame) at that moment.

@@ -20,6 +20,7 @@ from safe_manip.campaign import (
     FaultPlan,
     ScaledStiffnessEstimator,
     TrialOutcome,
+    WrappedEstimator,
     closed_loop,
     random_trial,
 )
@@ -170,30 +171,20 @@ def test_wrong_initial_stiffness_x10_corrected_by_rls_is_safe():
     assert_safe(closed_loop(problem, estimator=estimator))
 
 
-class RotationRescaled(sm.StiffnessEstimator):
+class RotationRescaled(WrappedEstimator):
     """The wrapped estimate re-expressed with rotations scaled by ``c`` from ``after`` ticks on
     (D K̂ D, D = diag(1, 1, 1, c, c, c)): α̂ = sqrt(k_θ/k_x) drops by the factor c at once, as
     when a re-estimate of the rotational block lands."""
 
     def __init__(self, inner: sm.StiffnessEstimator, c: float, after: int) -> None:
-        self.inner, self.after, self.ticks = inner, after, 0
+        super().__init__(inner)
+        self.after = after
         self.scale = np.array([1.0, 1.0, 1.0, c, c, c])
-
-    @property
-    def ready(self) -> bool:
-        return self.inner.ready
 
     @property
     def stiffness(self) -> np.ndarray:
         K = self.inner.stiffness
-        return self.scale[:, None] * K * self.scale if self.ticks >= self.after else K
-
-    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
-        return self.inner.probe_twist(pose, wrench)
-
-    def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
-        self.ticks += 1
-        self.inner.update(pose, wrench)
+        return self.scale[:, None] * K * self.scale if self.updates >= self.after else K
 
 
 def test_a_sudden_drop_of_alpha_at_the_limit_never_exceeds_it():
