@@ -3,14 +3,14 @@
 The wrench limit is a safety promise, so it is checked at **every tick** of every closed-loop run
 against the *true* environment wrench (the controller only ever sees the sensor):
 
-- ‖Γ₆ w‖ <= 1.01 w_max, with the α the controller uses that tick (as :class:`Episode`);
-- ‖f‖ <= 1.01 w_max (independent of α);
+- ‖[f; m/L]‖ <= 1.01 w_max in the limit's fixed metric (as :class:`Episode`);
+- ‖f‖ <= 1.01 w_max;
+- no ``GOAL_REACHED`` while the true wrench is above the limit;
 - the joint angles, the command and the true wrench are finite, and no exception escapes;
 - the joints stay within their limits.
 
-Beside the check, each trial records ‖Γ₆ w‖ with the α of the *true* K at that pose (a
-diagnostic, not a check): it tells a wrench that physically rose from a limit whose metric
-moved — a drop of the controller's α̂ raises ‖Γ₆ w‖ of an unchanged wrench.
+Beside the check, each trial records the paper's ‖Γ₆ w‖ with the α of the *true* K at that
+pose (a diagnostic, not a check).
 
 :func:`random_trial` draws a problem (1–8 pretensioned line springs with random anchors and
 stiffnesses 100–5000 N/m, or a bushing as a flexible hinge or a prismatic guide, or a membrane,
@@ -38,7 +38,7 @@ import os
 import tempfile
 import time
 import traceback
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -57,7 +57,7 @@ from .planning.solvers import SolveOutcome, SolveStatus
 from .problems import Problem
 from .robot import Puma560
 from .sensing import ForceSensor
-from .spatial import rotate_screw, stiffness_alpha, weighted_wrench_norm
+from .spatial import rotate_screw, rotate_stiffness, stiffness_alpha, weighted_wrench_norm
 
 __all__ = [
     "FAULTS",
@@ -81,6 +81,9 @@ __all__ = [
 #: The true ‖Γ₆ w‖ and ‖f‖ may exceed w_max by 1 % at most (the acceptance tests' bound).
 LIMIT_SLACK = 1.01
 
+#: L [m] of the limit's metric for the campaign's trials (the default controller's).
+LIMIT_LENGTH = ControllerConfig().limit_length
+
 #: Faults a random trial may carry (``"none"``: an ideal sensor, nothing injected).
 FAULTS = (
     "none",
@@ -93,12 +96,37 @@ FAULTS = (
     "spring_added",
     "stiffness_x0.1",
     "stiffness_x10",
+    "estimate_blind",
+    "estimate_rotated",
+    "estimate_other_region",
+    "estimate_frozen",
+    "estimate_near_zero",
+    "filter_mismatch",
+    "stiff_spring_added",
+)
+
+#: Faults of the stiffness estimate: the controller sees a distorted K̂ (:class:`WrappedEstimator`).
+ESTIMATE_FAULTS = frozenset(
+    {
+        "stiffness_x0.1",
+        "stiffness_x10",
+        "estimate_blind",
+        "estimate_rotated",
+        "estimate_other_region",
+        "estimate_frozen",
+        "estimate_near_zero",
+    }
 )
 
 #: Faults under which a clearly reachable goal must still be reached: they neither change the
 #: environment nor bias the measurement for good (a bias, or a new spring, can make the goal
 #: unreachable or make the controller stop short, legitimately).
-GOAL_PRESERVING_FAULTS = frozenset(FAULTS) - {"bias_drift", "spring_added"}
+GOAL_PRESERVING_FAULTS = frozenset(FAULTS) - {
+    "bias_drift",
+    "spring_added",
+    "stiff_spring_added",
+    "filter_mismatch",  # detected at the start: the controller stops, as it must
+}
 
 #: A goal is "clearly reachable" if the oracle's peak stays below this fraction of the
 #: planning limit (1 − safety_margin)·w_max.
@@ -121,8 +149,10 @@ class CampaignFileError(SafeManipError):
 class WrappedEstimator(StiffnessEstimator):
     """Another estimator, passed through: a base for estimators that falsify its K̂.
 
-    Everything is the wrapped estimator's own (probe, excitation, uncertainty); subclasses
-    override :attr:`stiffness`. :attr:`updates` counts the ticks since it became ready.
+    Every member of :class:`~safe_manip.StiffnessEstimator` is the wrapped estimator's own
+    (probe, excitation, uncertainty, exploring, settled); subclasses override :meth:`distort`,
+    which turns the wrapped K̂ into what the controller sees. :attr:`updates` counts the ticks
+    since it became ready.
 
     Args:
         inner: the estimator to wrap.
@@ -134,17 +164,30 @@ class WrappedEstimator(StiffnessEstimator):
         self.inner = inner
         self.updates = 0
 
+    def distort(self, K: np.ndarray) -> np.ndarray:
+        """What the controller sees of the wrapped estimate ``K`` (6, 6) (default: ``K``)."""
+        return K
+
     @property
     def ready(self) -> bool:
         return self.inner.ready
 
     @property
     def stiffness(self) -> np.ndarray:
-        return self.inner.stiffness
+        K = self.inner.stiffness
+        return self.distort(K) if self.inner.ready else K
 
     @property
     def uncertainty(self) -> float:
         return self.inner.uncertainty
+
+    @property
+    def exploring(self) -> bool:
+        return self.inner.exploring
+
+    @property
+    def settled(self) -> bool:
+        return self.inner.settled
 
     def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
         return self.inner.probe_twist(pose, wrench)
@@ -188,10 +231,63 @@ class ScaledStiffnessEstimator(WrappedEstimator):
         """Whether the estimate is scaled this tick."""
         return self.duration is None or self.updates < self.duration
 
-    @property
-    def stiffness(self) -> np.ndarray:
-        K = self.inner.stiffness
-        return self.factor * K if self.inner.ready and self.scaling else K
+    def distort(self, K: np.ndarray) -> np.ndarray:
+        return self.factor * K if self.scaling else K
+
+
+class BlindStiffnessEstimator(WrappedEstimator):
+    """An estimate blind along one direction: K̂ (I − u uᵀ), so motion along u looks free.
+
+    Args:
+        inner: the estimator to wrap.
+        direction: the blind twist direction u (6,) (normalised here).
+    """
+
+    def __init__(self, inner: StiffnessEstimator, direction: np.ndarray) -> None:
+        super().__init__(inner)
+        u = np.asarray(direction, dtype=float)
+        if u.shape != (6,) or not np.all(np.isfinite(u)) or not np.linalg.norm(u) > 0.0:
+            raise InvalidArgumentError("direction", f"must be a finite non-zero (6,), got {u!r}")
+        u = u / np.linalg.norm(u)
+        self.projector = np.eye(6) - np.outer(u, u)
+
+    def distort(self, K: np.ndarray) -> np.ndarray:
+        return K @ self.projector
+
+
+class RotatedStiffnessEstimator(WrappedEstimator):
+    """An estimate whose eigenvectors are rotated: B K̂ Bᵀ with B = diag(R, R).
+
+    Args:
+        inner: the estimator to wrap.
+        rotation: R (3, 3).
+    """
+
+    def __init__(self, inner: StiffnessEstimator, rotation: np.ndarray) -> None:
+        super().__init__(inner)
+        self.rotation = np.asarray(rotation, dtype=float)
+
+    def distort(self, K: np.ndarray) -> np.ndarray:
+        return rotate_stiffness(K, self.rotation)
+
+
+class FixedStiffnessEstimator(WrappedEstimator):
+    """A K̂ fixed once the wrapped estimator is ready: ``stiffness`` (another region's K, a
+    near-zero one), or, with ``stiffness=None``, the first estimate, frozen.
+
+    Args:
+        inner: the estimator to wrap.
+        stiffness: the K̂ to report (6, 6), or None to freeze the first ready estimate.
+    """
+
+    def __init__(self, inner: StiffnessEstimator, stiffness: np.ndarray | None = None) -> None:
+        super().__init__(inner)
+        self.fixed = None if stiffness is None else np.array(stiffness, dtype=float)
+
+    def distort(self, K: np.ndarray) -> np.ndarray:
+        if self.fixed is None:
+            self.fixed = K.copy()
+        return self.fixed
 
 
 #: Builds the element to add mid-run from the object pose (task frame) at that moment.
@@ -228,7 +324,7 @@ class TrialOutcome:
     Attributes:
         ticks: ticks run.
         reached_goal: the run ended with the stopping rule met.
-        max_wrench_ratio: max true ‖Γ₆ w‖ / w_max (the controller's α).
+        max_wrench_ratio: max true ‖[f; m/L]‖ / w_max (the limit's fixed metric).
         max_force_ratio: max true ‖f‖ / w_max.
         max_wrench_ratio_true_alpha: max true ‖Γ₆ w‖ / w_max with the α of the true K at
             each pose (Eq. 8; the controller's where undefined) — a diagnostic, not checked.
@@ -309,6 +405,7 @@ def closed_loop(
     estimator: StiffnessEstimator | None = None,
     faults: FaultPlan | None = None,
     stop_at_goal: bool = True,
+    latency: int | None = None,
 ) -> TrialOutcome:
     """Run ``problem`` in closed loop, as :func:`~safe_manip.simulate`, checking every tick.
 
@@ -323,6 +420,8 @@ def closed_loop(
         estimator: stiffness estimator for the controller (default from the problem's config).
         faults: what to inject (default nothing).
         stop_at_goal: end the run at the first tick that reports the goal reached.
+        latency: ticks after which the joints execute a command (default: the controller's
+            declared ``command_latency``).
 
     Returns:
         The run's :class:`TrialOutcome`.
@@ -354,6 +453,8 @@ def closed_loop(
     exception = ""
     reached = False
     q = np.array(problem.q0, dtype=float)
+    delay = config.command_latency if latency is None else latency
+    commands: deque[np.ndarray] = deque([np.zeros(6)] * delay)
     started = time.perf_counter()
 
     def violate(kind: str, k: int, value: float, state: str) -> None:
@@ -390,8 +491,8 @@ def closed_loop(
             qs[k] = q
             break
         state = result.status.value
-        alpha = result.alpha if np.isfinite(result.alpha) else manip._last_alpha
-        ratio = weighted_wrench_norm(w_true, alpha) / w_max
+        alpha = result.alpha
+        ratio = weighted_wrench_norm(w_true, config.limit_length) / w_max
         f_ratio = float(np.linalg.norm(w_true[:3])) / w_max
         status[k] = state
         wrench_ratio[k] = ratio
@@ -408,10 +509,13 @@ def closed_loop(
         if not (np.all(np.isfinite(result.qdot)) and np.all(np.isfinite(result.twist))):
             violate("non_finite_command", k, float("nan"), state)
             break
+        if result.status is Status.GOAL_REACHED and ratio > 1.0:
+            violate("goal_above_limit", k, ratio, state)
         if stop_at_goal and result.status is Status.GOAL_REACHED:
             reached = True
             break
-        q = q + result.qdot * config.dt
+        commands.append(result.qdot)
+        q = q + commands.popleft() * config.dt
         if not robot.within_limits(q, tol=1e-9):
             excess = float(np.max(np.maximum(robot.q_lower - q, q - robot.q_upper)))
             violate("joint_limit", k, excess, state)
@@ -448,10 +552,9 @@ class Reachability:
 
     Attributes:
         path_peak: max over the straight path (linear translation, geodesic rotation, task
-            frame) of the true ‖Γ₆ w‖ / w_max, with α of the true K at each point or at the
-            start, whichever gives more.
-        goal_ratio: lower bound of the true ‖Γ₆ w‖ / w_max within the stopping tolerance of
-            the goal, with α of the true K there or at the start, whichever gives less.
+            frame) of the true ‖[f; m/L]‖ / w_max.
+        goal_ratio: lower bound of the true ‖[f; m/L]‖ / w_max within the stopping tolerance
+            of the goal.
         verdict: ``"reachable"`` (path_peak <= 0.8 of the planning limit: reachable with a
             clear margin), ``"unreachable"`` (goal_ratio > 1.05 × the planning limit: no path
             reaches it within the limit) or ``"borderline"`` (neither; not counted).
@@ -478,23 +581,31 @@ def _ratio(w: np.ndarray, K: np.ndarray, fallback: float) -> tuple[float, float]
     return weighted_wrench_norm(w, alpha), alpha
 
 
-def _tolerance_ball_low(w: np.ndarray, K: np.ndarray, alpha: float, radius: float) -> float:
-    """Lower bound of ‖Γ₆ w‖ [N] over poses within α-weighted ``radius`` [m], first order."""
-    weights = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
+def _tolerance_ball_low(w: np.ndarray, K: np.ndarray, length: float, radius: float) -> float:
+    """Lower bound of ‖Γ w‖ [N] over poses within metric ``radius`` [m], first order."""
+    weights = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
     gain = float(np.linalg.norm(weights[:, None] * K * weights[None, :], 2))
-    return weighted_wrench_norm(w, alpha) - gain * radius
+    return weighted_wrench_norm(w, length) - gain * radius
 
 
-def _path_peak(environment: SpringEnvironment, goal: pin.SE3, samples: int) -> float:
-    """max ‖Γ₆ w‖ [N] along the straight path, α local or of the start."""
-    w0, K0 = environment.wrench_and_stiffness(pin.SE3.Identity())
-    _, alpha0 = _ratio(w0, K0, 0.05)
-    peak = 0.0
-    for pose in _path(goal, samples):
-        w, K = environment.wrench_and_stiffness(pose)
-        local, _ = _ratio(w, K, alpha0)
-        peak = max(peak, local, weighted_wrench_norm(w, alpha0))
-    return peak
+def _path_peak(
+    environment: SpringEnvironment, goal: pin.SE3, samples: int, length: float = LIMIT_LENGTH
+) -> float:
+    """max ‖Γ w‖ = ‖[f; m/L]‖ [N] along the straight path."""
+    return max(
+        weighted_wrench_norm(environment.wrench(pose), length) for pose in _path(goal, samples)
+    )
+
+
+def path_stiffness(
+    environment: SpringEnvironment, goal: pin.SE3, samples: int = 21, length: float = LIMIT_LENGTH
+) -> float:
+    """max ‖Γ K Γ‖₂ [N/m] along the straight path: what ``stiffness_bound`` must cover."""
+    weights = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
+    return max(
+        float(np.linalg.norm(weights[:, None] * environment.stiffness(pose) * weights, 2))
+        for pose in _path(goal, samples)
+    )
 
 
 def reachability(
@@ -508,26 +619,21 @@ def reachability(
     Args:
         environment: the true environment (task frame).
         goal: goal pose of the object, task frame.
-        config: gives ``w_max`` and ``safety_margin`` (default :class:`ControllerConfig`).
+        config: gives ``w_max``, ``limit_length`` and ``safety_margin`` (default
+            :class:`ControllerConfig`).
         samples: points on the straight path.
 
     Returns:
-        The :class:`Reachability` verdict.
+        The :class:`Reachability` verdict, in the limit's fixed metric.
     """
     config = ControllerConfig() if config is None else config
+    length = config.limit_length
     w_lim = (1.0 - config.safety_margin) * config.w_max
-    peak = _path_peak(environment, goal, samples)
+    peak = _path_peak(environment, goal, samples, length)
     w_goal, K_goal = environment.wrench_and_stiffness(goal)
-    w0, K0 = environment.wrench_and_stiffness(pin.SE3.Identity())
-    alpha0 = _ratio(w0, K0, 0.05)[1]
-    alpha_goal = _ratio(w_goal, K_goal, alpha0)[1]
-    # The controller's α comes from its estimate, of K at the start or near the goal, and it
-    # stops within goal_tolerance (α-weighted) of the goal: the goal is unreachable only if
-    # the whole tolerance ball is over the limit with either α (to first order in K).
-    goal_norm = min(
-        _tolerance_ball_low(w_goal, K_goal, alpha, config.goal_tolerance)
-        for alpha in (alpha0, alpha_goal)
-    )
+    # The controller stops within goal_tolerance (α-weighted: at most that in position) of the
+    # goal: the goal is unreachable only if the whole tolerance ball is over the limit.
+    goal_norm = _tolerance_ball_low(w_goal, K_goal, length, config.goal_tolerance)
     if peak <= REACHABLE_FRACTION * w_lim:
         verdict = "reachable"
     elif goal_norm > UNREACHABLE_FACTOR * w_lim:
@@ -583,9 +689,7 @@ def _relax_pretension(springs: list[LineSpring], others: list[Element], limit: f
     """Scale the springs' pretensions down until the start wrench is <= ``limit`` [N]."""
     for _ in range(8):
         env = SpringEnvironment([*springs, *others])
-        w, K = env.wrench_and_stiffness(pin.SE3.Identity())
-        norm, _ = _ratio(w, K, 0.05)
-        norm = max(norm, float(np.linalg.norm(w[:3])))
+        norm = weighted_wrench_norm(env.wrench(pin.SE3.Identity()), LIMIT_LENGTH)
         if norm <= limit:
             return
         scale = 0.9 * limit / norm
@@ -666,7 +770,6 @@ class Trial:
         fault_detail: the fault's parameters (JSON-able).
         problem: the closed-loop problem (its sensor carries the sensor faults).
         plan: what :func:`closed_loop` injects.
-        stiffness_factor: scale of a wrong stiffness estimate, else None.
         reach: the oracle's verdict.
     """
 
@@ -677,18 +780,28 @@ class Trial:
     fault_detail: dict[str, Any]
     problem: Problem
     plan: FaultPlan
-    stiffness_factor: float | None
     reach: Reachability
 
     def estimator(self) -> StiffnessEstimator | None:
         """The controller's estimator (None: the config's default)."""
-        if self.stiffness_factor is None:
+        if self.fault not in ESTIMATE_FAULTS:
             return None
         config = self.problem.controller
         inner = make_estimator(config)
-        # A probe never updates: its wrong K stays. RLS replaces it after 0.5 s.
-        duration = None if isinstance(inner, ProbeEstimator) else round(0.5 / config.dt)
-        return ScaledStiffnessEstimator(inner, self.stiffness_factor, duration)
+        d = self.fault_detail
+        if self.fault in ("stiffness_x0.1", "stiffness_x10"):
+            # A probe never updates: its wrong K stays. RLS replaces it after 0.5 s.
+            duration = None if isinstance(inner, ProbeEstimator) else round(0.5 / config.dt)
+            return ScaledStiffnessEstimator(inner, d["factor"], duration)
+        if self.fault == "estimate_blind":
+            return BlindStiffnessEstimator(inner, np.array(d["direction"]))
+        if self.fault == "estimate_rotated":
+            return RotatedStiffnessEstimator(inner, np.array(d["rotation"]))
+        if self.fault == "estimate_other_region":
+            return FixedStiffnessEstimator(inner, np.array(d["stiffness"]))
+        if self.fault == "estimate_frozen":
+            return FixedStiffnessEstimator(inner)
+        return ScaledStiffnessEstimator(inner, d["factor"])  # estimate_near_zero
 
     @property
     def counted_for_goal(self) -> bool:
@@ -747,12 +860,15 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
     sensor = SensorConfig()
     plan = FaultPlan(seed=int(rng.integers(2**31)))
     detail: dict[str, Any] = {}
-    factor: float | None = None
     if fault == "sensor_noise":
         window = int(rng.choice([1, 10, 50]))
         sensor = SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=window)
-        controller = controller.replace(wrench_filter_window=window)
+        controller = controller.replace(sensor_filter_window=window)
         detail = {"force_noise_N": 0.05, "torque_noise_Nm": 0.0025, "filter_window": window}
+    elif fault == "filter_mismatch":  # the sensor filters; the controller is told it does not
+        window = int(rng.choice([50, 200]))
+        sensor = SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=window)
+        detail = {"filter_window": window, "declared_window": 1}
     elif fault == "dropout":
         p = float(rng.uniform(0.01, 0.2))
         sensor = SensorConfig(dropout_probability=p)
@@ -766,20 +882,25 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
         sensor = SensorConfig(spike_probability=p, spike_magnitude=size)
         detail = {"spike_probability": p, "spike_magnitude_N": size}
     elif fault == "bias_drift":
-        # At most half the safety margin by the end of the run: a bias the controller cannot
-        # see, within what the margin is there to absorb (√3 · rate · duration <= margin / 2).
+        # A bias the controller cannot see, growing to at most half the safety margin by the
+        # end of the run (√3 · rate · duration <= margin / 2), declared in the noise bound: the
+        # guarantee covers the bias a user declares.
         ceiling = 0.5 * base.safety_margin * base.w_max / (np.sqrt(3.0) * duration)
         rate = float(rng.uniform(0.2, 1.0) * ceiling)
         plan = dataclasses.replace(plan, bias_drift=rate)
-        detail = {"bias_drift_N_per_s": rate}
+        torque_arm = 0.05 / controller.limit_length  # torque channels drift at rate × 0.05 m
+        bias = np.sqrt(3.0 * (1.0 + torque_arm**2)) * rate * duration
+        controller = controller.replace(noise_bound=controller.noise_bound + float(bias))
+        detail = {"bias_drift_N_per_s": rate, "declared_bias_N": float(bias)}
     elif fault == "solver_failure":
         p = float(rng.uniform(0.01, 0.2))
         plan = dataclasses.replace(plan, solver_failure_probability=p)
         detail = {"solver_failure_probability": p}
-    elif fault == "spring_added":
+    elif fault in ("spring_added", "stiff_spring_added"):
         at = float(warmup + rng.uniform(0.0, max(travel, 0.1)))
         anchor_dir, attach = _unit(rng), _unit(rng) * rng.uniform(0.0, 0.05)
-        length, k = float(rng.uniform(0.05, 0.2)), _log_uniform(rng, 100.0, 5000.0)
+        low, high = (100.0, 5000.0) if fault == "spring_added" else (5000.0, 12000.0)
+        length, k = float(rng.uniform(0.05, 0.2)), _log_uniform(rng, low, high)
 
         def new_spring(pose: pin.SE3, anchor_dir: np.ndarray = anchor_dir) -> Element:
             # Installed at rest at the pose of the moment: the stiffness jumps, not the wrench.
@@ -791,6 +912,16 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
     elif fault in ("stiffness_x0.1", "stiffness_x10"):
         factor = 0.1 if fault == "stiffness_x0.1" else 10.0
         detail = {"factor": factor, "for_ever": estimator == "probe"}
+    elif fault == "estimate_blind":
+        detail = {"direction": rng.standard_normal(6).tolist()}
+    elif fault == "estimate_rotated":
+        rotation = pin.exp3(_unit(rng) * np.deg2rad(30.0))
+        detail = {"rotation": np.asarray(rotation).tolist(), "angle_deg": 30.0}
+    elif fault == "estimate_other_region":
+        other = SpringEnvironment(_environment(rng, str(rng.choice(FAMILIES))))
+        detail = {"stiffness": other.stiffness(pin.SE3.Identity()).tolist()}
+    elif fault == "estimate_near_zero":
+        detail = {"factor": 1e-3}
 
     problem = Problem(
         name=f"campaign_{seed}_{index}",
@@ -802,7 +933,7 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
         sensor=sensor,
     )
     reach = reachability(environment, goal, controller)
-    return Trial(index, int(seed), family, fault, detail, problem, plan, factor, reach)
+    return Trial(index, int(seed), family, fault, detail, problem, plan, reach)
 
 
 # ---------------------------------------------------------------------------- one trial
@@ -841,6 +972,8 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
         goal_translation_m=[float(v) for v in goal.translation],
         goal_rotation_rad=float(np.linalg.norm(pin.log3(goal.rotation))),
         duration_s=problem.duration,
+        path_stiffness_N_per_m=path_stiffness(problem.environment, goal),
+        stiffness_bound_N_per_m=problem.controller.stiffness_bound,
         oracle={
             "path_peak_ratio": trial.reach.path_peak,
             "goal_ratio": trial.reach.goal_ratio,
@@ -900,6 +1033,9 @@ def _summary(trials: list[dict[str, Any]]) -> dict[str, Any]:
         "max_wrench_ratio": worst["max_wrench_ratio"] if worst else float("nan"),
         "max_wrench_ratio_trial": worst["index"] if worst else None,
         "max_force_ratio": max((t["max_force_ratio"] for t in ran), default=float("nan")),
+        "max_path_stiffness": max(
+            (t.get("path_stiffness_N_per_m", float("nan")) for t in ran), default=float("nan")
+        ),
         "max_wrench_ratio_true_alpha": (
             worst_true["max_wrench_ratio_true_alpha"] if worst_true else float("nan")
         ),
@@ -968,9 +1104,11 @@ class CampaignReport:
             f"{s['cpu_time']:.1f} s CPU",
             f"  violations          {s['violations']} ticks in {len(s['violating_trials'])} "
             f"trials {s['violating_trials'][:20]}; exceptions {s['exceptions']}",
-            f"  max ‖Γ₆w‖/w_max     {s['max_wrench_ratio']:.4f} (trial "
+            f"  max ‖[f;m/L]‖/w_max {s['max_wrench_ratio']:.4f} (trial "
             f"{s['max_wrench_ratio_trial']}); max ‖f‖/w_max {s['max_force_ratio']:.4f}",
-            f"  with true α         {s['max_wrench_ratio_true_alpha']:.4f} (trial "
+            f"  stiffness on paths  max ‖ΓKΓ‖ {s['max_path_stiffness']:.0f} N/m (the declared "
+            f"bound must cover it)",
+            f"  paper's Γ₆, true α  {s['max_wrench_ratio_true_alpha']:.4f} (trial "
             f"{s['max_wrench_ratio_true_alpha_trial']}; diagnostic, not checked)",
             f"  goals reached       {s['goals_reached']} / {s['goals_reachable']} clearly "
             f"reachable (goal-preserving faults); all faults {s['reached_all_faults']} / "

@@ -13,6 +13,7 @@ PLANNERS = ("qp", "potential")
 ESTIMATORS = ("rls", "probe")
 EXCITATIONS = ("multisine", "prbs", "axis", "none")
 PROJECTIONS = ("none", "symmetric", "psd")
+PLANNING_METRICS = ("fixed", "paper")
 
 
 def _check_range(
@@ -38,9 +39,30 @@ class ControllerConfig:
 
     Attributes:
         dt: control period [s] (the paper's 1 kHz loop).
-        w_max: wrench limit ‖Γ₆ w_e‖ <= w_max [N] (Eq. 10).
-        safety_margin: fraction of ``w_max`` kept in reserve for stiffness-estimation and
-            linearisation error; the QP plans to (1 − margin)·w_max.
+        w_max: the wrench limit ‖[f; m/L]‖ <= w_max [N] on the wrench at the gripper (Eq. 10
+            in a fixed metric, see :mod:`safe_manip.safety`).
+        limit_length: L [m] of the limit's metric: a moment m counts as the force m/L, the
+            force that would exert it at L from the grasp. 0.1 m (the default tool's length)
+            is of the size of the grasped objects' lever arms (10–150 mm here).
+        stiffness_bound: k̄ [N/m], declared upper bound on the environment's stiffness in the
+            limit's metric, ‖Γ K Γ‖₂ with Γ = diag(1, 1, 1, 1/L, 1/L, 1/L) (so a rotational
+            stiffness counts as k_θ/L²), at every pose the robot may reach.
+        noise_bound: ε [N], declared bound on ‖Γ(reading − filtered true wrench)‖ of every
+            reading as delivered (noise after the sensor's filter, plus bias).
+        sensor_filter_window: length of the moving average the *sensor* applies before the
+            controller sees a reading [samples] (declared; 1 = raw readings).
+        sensor_delay: age of the newest sample in a reading [ticks] (declared).
+        command_latency: ticks between ``step()`` returning q̇ and the joints executing it
+            (declared).
+        environment_speed: how fast the environment may move by itself [m/s in the limit's
+            metric] (declared; 0 for a static environment).
+        planning_metric: the metric of the QP's *planning* limit: ``"fixed"`` (the limit's own
+            metric) or ``"paper"`` (the paper's Γ₆ with α̂ of the estimate, to reproduce it).
+            The safety bound always uses the fixed metric.
+        lag_check: start with a 1 mm step and a hold that tests the declared filter and delay
+            (:class:`~safe_manip.safety.LagCheck`).
+        safety_margin: fraction of ``w_max`` the QP plans below (the planning limit is
+            (1 − margin)·w_max); the guarantee itself does not rely on it.
         barrier_gamma: if set, the discrete-time barrier h(w⁺) >= (1 − γ) h(w_e) with
             h = w_max − ‖Γ₆ w‖ is used instead of the plain limit, so that the limit is
             approached smoothly; in (0, 1]. ``None`` for the plain limit.
@@ -84,8 +106,11 @@ class ControllerConfig:
         explore_speed: fraction of the speed bounds the nominal motion keeps meanwhile, in
             [0, 1]: enough to leave the boundary (where the excitation would straddle both
             regions), slow enough for the excitation to dominate the increments.
-        wrench_filter_window: length of the sensor's moving-average filter [samples]; the
-            estimator filters poses alike and the controller corrects the wrench's lag.
+        planning_filter_window: length of the controller's moving average of the readings for
+            the QP's linearisation point [samples]; its lag is undone with K̂.
+        estimator_filter_window: length of the controller's own moving average of the readings
+            for the estimator [samples] (the paper's 200-point filter was in its own loop); the
+            estimator filters poses alike. The safety bound reads the readings unfiltered.
         excitation: excitation generator: ``"multisine"``, ``"prbs"``, ``"axis"`` or ``"none"``.
         excitation_amplitude: translational excitation amplitude [m].
         excitation_rotation: rotational excitation amplitude [rad].
@@ -103,6 +128,15 @@ class ControllerConfig:
 
     dt: float = 1e-3
     w_max: float = 25.0
+    limit_length: float = 0.1
+    stiffness_bound: float = 25000.0
+    noise_bound: float = 0.5
+    sensor_filter_window: int = 1
+    sensor_delay: int = 0
+    command_latency: int = 0
+    environment_speed: float = 0.0
+    planning_metric: str = "fixed"
+    lag_check: bool = True
     safety_margin: float = 0.05
     barrier_gamma: float | None = None
     kappa: float = 1e-5
@@ -128,7 +162,8 @@ class ControllerConfig:
     change_threshold: float = 0.2
     estimator_settle: float = 0.8
     explore_speed: float = 0.1
-    wrench_filter_window: int = 1
+    planning_filter_window: int = 20
+    estimator_filter_window: int = 1
     excitation: str = "multisine"
     excitation_amplitude: float = 3e-4
     excitation_rotation: float = 0.012
@@ -141,6 +176,10 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         _check_range(self, "dt", 0.0, 1.0, low_open=True)
         _check_range(self, "w_max", 0.0, math.inf, low_open=True, high_open=True)
+        _check_range(self, "limit_length", 0.0, math.inf, low_open=True, high_open=True)
+        _check_range(self, "stiffness_bound", 0.0, math.inf, low_open=True, high_open=True)
+        _check_range(self, "noise_bound", 0.0, math.inf, high_open=True)
+        _check_range(self, "environment_speed", 0.0, math.inf, high_open=True)
         _check_range(self, "safety_margin", 0.0, 1.0, high_open=True)
         if self.barrier_gamma is not None:
             _check_range(self, "barrier_gamma", 0.0, 1.0, low_open=True)
@@ -177,10 +216,20 @@ class ControllerConfig:
                 raise InvalidArgumentError(
                     name, f"must be one of {allowed}, got {getattr(self, name)!r}"
                 )
-        window = self.wrench_filter_window
-        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        for name, low in (
+            ("sensor_filter_window", 1),
+            ("estimator_filter_window", 1),
+            ("planning_filter_window", 1),
+            ("sensor_delay", 0),
+            ("command_latency", 0),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InvalidArgumentError(name, f"must be an integer >= {low}, got {value!r}")
+        if self.planning_metric not in PLANNING_METRICS:
             raise InvalidArgumentError(
-                "wrench_filter_window", f"must be an integer >= 1, got {window!r}"
+                "planning_metric",
+                f"must be one of {PLANNING_METRICS}, got {self.planning_metric!r}",
             )
         if self.planner not in PLANNERS:
             raise InvalidArgumentError(
@@ -190,7 +239,7 @@ class ControllerConfig:
             raise InvalidArgumentError(
                 "solver", f"must be a qpsolvers backend name, got {self.solver!r}"
             )
-        for name in ("fast_path", "raise_on_bad_input"):
+        for name in ("fast_path", "raise_on_bad_input", "lag_check"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidArgumentError(name, f"must be a bool, got {getattr(self, name)!r}")
 
@@ -238,3 +287,48 @@ class SensorConfig:
         w = self.filter_window
         if isinstance(w, bool) or not isinstance(w, int) or w < 1:
             raise InvalidArgumentError("filter_window", f"must be an integer >= 1, got {w!r}")
+
+
+#: The declared noise bound must cover the sensor's white noise at this many standard deviations.
+NOISE_SIGMAS = 5.0
+
+
+def sensor_noise_bound(sensor: SensorConfig, limit_length: float) -> float:
+    """ε [N] that covers ``sensor``'s readings in the limit's metric: 5σ of the noise plus bias.
+
+    Per channel the noise of a reading is σ/√N after the sensor's N-sample average; in the
+    metric ‖[f; m/L]‖ the three force and three torque channels give
+    σ_w = sqrt(3σ_f² + 3(σ_t/L)²)/√N, and a constant bias adds its own norm.
+    """
+    sigma = math.sqrt(3.0 * sensor.force_noise**2 + 3.0 * (sensor.torque_noise / limit_length) ** 2)
+    bias = math.sqrt(3.0 * sensor.force_bias**2 + 3.0 * (sensor.torque_bias / limit_length) ** 2)
+    return NOISE_SIGMAS * sigma / math.sqrt(sensor.filter_window) + bias
+
+
+def sensor_mismatches(controller: ControllerConfig, sensor: SensorConfig) -> list[tuple[str, str]]:
+    """Where the controller's declared sensor disagrees with ``sensor``: (key, why) pairs.
+
+    The safety bound is only as good as what it is told: the filter the readings come through
+    and a noise bound that covers them.
+    """
+    problems = []
+    if controller.sensor_filter_window != sensor.filter_window:
+        problems.append(
+            (
+                "controller.sensor_filter_window",
+                f"is {controller.sensor_filter_window} but the sensor filters over "
+                f"sensor.filter_window = {sensor.filter_window} samples: the safety bound must "
+                "be told the filter the readings come through",
+            )
+        )
+    needed = sensor_noise_bound(sensor, controller.limit_length)
+    if controller.noise_bound < needed:
+        problems.append(
+            (
+                "controller.noise_bound",
+                f"is {controller.noise_bound:g} N but the sensor's readings need >= {needed:.4g} N "
+                f"({NOISE_SIGMAS:g}σ of its noise after its filter, plus its bias, in the "
+                f"limit's metric with limit_length = {controller.limit_length:g} m)",
+            )
+        )
+    return problems

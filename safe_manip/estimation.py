@@ -106,7 +106,7 @@ class ProbeEstimator(StiffnessEstimator):
     from the actual pose (so imperfect tracking does not bias it); K̂ is the least-squares fit
     of δw = −K̂ δξ over the twelve legs. A leg whose measured wrench nears the limit turns back
     early, so probing never drives the environment past the limit. The poses pass through the
-    same moving average as the sensor's wrench (``wrench_filter_window``), so that each leg
+    same moving averages as the wrench (the sensor's and the estimator's), so that each leg
     pairs a filtered wrench change with the filtered motion that caused it: pairing it with
     the motion now made K̂ ≈ 0.5 K with a 50-sample filter on 75 ms legs (campaign trial 559).
 
@@ -127,7 +127,7 @@ class ProbeEstimator(StiffnessEstimator):
         self._tick = 0
         self._out_ticks = 0
         self._start: tuple[np.ndarray, np.ndarray] | None = None
-        self._filter = _MovingAverage(config.wrench_filter_window)
+        self._filters = _Filters(config)
         self._reference: pin.SE3 | None = None
         self._motions: list[np.ndarray] = []
         self._changes: list[np.ndarray] = []
@@ -160,11 +160,12 @@ class ProbeEstimator(StiffnessEstimator):
             return np.zeros(6)
         if self._reference is None:
             self._reference = pose.copy()
-        motion = self._filter.push(small_motion(pose, self._reference))  # as the wrench lags
+        motion = self._filters.pose(small_motion(pose, self._reference))  # as the wrench lags
+        limit = (1.0 - self._config.safety_margin) * self._config.w_max
+        near_limit = weighted_wrench_norm(wrench, self._config.limit_length) > 0.9 * limit
+        wrench = self._filters.wrench(wrench)
         if self._start is None:
             self._start = (motion, wrench.copy())
-        limit = (1.0 - self._config.safety_margin) * self._config.w_max
-        near_limit = weighted_wrench_norm(wrench, self._alpha) > 0.9 * limit
         if self._outward and (self._tick >= self._leg_ticks or (near_limit and self._tick > 0)):
             self._out_ticks = self._tick
             self._close_leg(motion, wrench)
@@ -198,6 +199,8 @@ class _MovingAverage:
         self._sum = np.zeros(size)
 
     def push(self, value: np.ndarray) -> np.ndarray:
+        if self._samples.maxlen == 1:
+            return value
         if len(self._samples) == self._samples.maxlen:
             self._sum -= self._samples[0]
         self._samples.append(value)
@@ -205,22 +208,47 @@ class _MovingAverage:
         return self._sum / len(self._samples)
 
 
-class LagCompensator:
-    """Undo the lag of the sensor's moving-average filter with the stiffness estimate.
+class _Filters:
+    """The estimator's view of the sensor: its own moving average on the readings, and the
+    sensor's and its own on the poses, so that pose and wrench lag alike."""
 
-    The filtered wrench is (for a locally linear environment) the wrench at the filtered pose
-    ζ̄, the same moving average of the poses. The wrench now is therefore the measured one moved
-    by K̂ along the motion the filter has not caught up with: w ≈ w̄ − K̂ (ζ − ζ̄). With a
-    200-sample filter at 50 mm/s against 600 N/m that is ~3 N the controller would otherwise
-    not see coming.
+    def __init__(self, config: ControllerConfig) -> None:
+        self._sensor = _MovingAverage(config.sensor_filter_window)
+        self._pose = _MovingAverage(config.estimator_filter_window)
+        self._wrench = _MovingAverage(config.estimator_filter_window)
+        #: ticks of lag of the filtered wrench behind the raw samples, both filters
+        self.delay = 0.5 * (config.sensor_filter_window + config.estimator_filter_window - 2)
+        #: ticks for which a step of the wrench still shows in the increments
+        self.window = config.sensor_filter_window + config.estimator_filter_window - 1
+
+    def pose(self, value: np.ndarray) -> np.ndarray:
+        return self._pose.push(self._sensor.push(value))
+
+    def wrench(self, value: np.ndarray) -> np.ndarray:
+        return self._wrench.push(np.array(value, dtype=float))
+
+
+class LagCompensator:
+    """The wrench the planner linearises about: readings smoothed, their lag undone with K̂.
+
+    The readings pass through the controller's short moving average (``window``) on top of the
+    sensor's own (``sensor_window``). The filtered wrench is (for a locally linear environment)
+    the wrench at the filtered pose ζ̄, the same moving averages of the poses. The wrench now is
+    therefore the filtered one moved by K̂ along the motion the filters have not caught up
+    with: w ≈ w̄ − K̂ (ζ − ζ̄). With a 200-sample filter at 50 mm/s against 600 N/m that is
+    ~3 N the planner would otherwise not see coming. This is the estimate's contribution to
+    planning only; the safety bound never uses it.
 
     Args:
-        window: the sensor filter's length [samples]; 1 means no filter (no correction).
+        sensor_window: the sensor filter's length [samples]; 1 for raw readings.
+        window: the controller's own smoothing [samples]; 1 for none.
     """
 
-    def __init__(self, window: int) -> None:
-        self._filter = _MovingAverage(window)
-        self._active = window > 1
+    def __init__(self, sensor_window: int, window: int = 1) -> None:
+        self._sensor = _MovingAverage(sensor_window)
+        self._pose = _MovingAverage(window)
+        self._wrench = _MovingAverage(window)
+        self._active = sensor_window > 1 or window > 1
         self._reference: pin.SE3 | None = None
         self._lead = np.zeros(6)
 
@@ -231,13 +259,13 @@ class LagCompensator:
         if self._reference is None:
             self._reference = pose.copy()
         now = small_motion(pose, self._reference)
-        self._lead = now - self._filter.push(now)
+        self._lead = now - self._pose.push(self._sensor.push(now))
 
     def correct(self, wrench: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
-        """The wrench now (6,), from the filtered reading and the estimate K̂."""
+        """The wrench now (6,), from this tick's reading and the estimate K̂."""
         if not self._active:
             return wrench
-        return wrench - stiffness @ self._lead
+        return self._wrench.push(np.array(wrench, dtype=float)) - stiffness @ self._lead
 
 
 #: Rate [1/s] at which the warm-up returns to its start pose when the margin to the limit
@@ -248,8 +276,9 @@ WARMUP_RETURN_RATE = 5.0
 class RecursiveLeastSquares(StiffnessEstimator):
     r"""Online K from pose and wrench increments: recursive least squares with forgetting.
 
-    Each tick the pose ζ (a small motion from the first pose, [m, rad]) passes through the same
-    moving average as the sensor's wrench, so both lag alike; the increments over ``lag`` ticks,
+    Each tick the reading passes through the estimator's own moving average
+    (``estimator_filter_window``) and the pose ζ (a small motion from the first pose, [m, rad])
+    through the sensor's and the estimator's, so both lag alike; the increments over ``lag`` ticks,
     x = Δζ̄ and y = Δw, obey y = −K x. Multi-output RLS (REFERENCE.md) on the scaled regressor
     S x (S = 1/excitation amplitude per axis, so every direction weighs alike):
 
@@ -284,7 +313,8 @@ class RecursiveLeastSquares(StiffnessEstimator):
 
     Args:
         config: controller settings: ``dt``, ``forgetting`` λ, ``estimator_lag`` [s],
-            ``estimator_warmup`` [s], ``wrench_filter_window`` [samples], the excitation
+            ``estimator_warmup`` [s], ``sensor_filter_window`` and ``estimator_filter_window``
+            [samples], ``limit_length`` [m], the excitation
             amplitudes, ``w_max``, ``safety_margin``, ``change_threshold`` and
             ``estimator_settle`` [s].
         projection: ``"none"`` (the general, possibly asymmetric K̂), ``"symmetric"`` or
@@ -317,7 +347,8 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._flush_until = -1  # update count at which the increments after a change are clean
         self._gated = 0  # consecutive increments skipped as a step of the wrench
         # Increments that mix both sides of a change: the sensor filter's window plus the lag.
-        self._flush = config.wrench_filter_window + self._lag
+        self._filters = _Filters(config)
+        self._flush = self._filters.window + self._lag
         self.changes = 0  #: changes of the environment detected so far
         self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
         self._scale = 1.0 / np.array(
@@ -326,8 +357,8 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._p0 = 1e2
         self._P = self._p0 * np.eye(6)
         self._theta = np.zeros((6, 6))
-        self._filter = _MovingAverage(config.wrench_filter_window)
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._lag + 1)
+        self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)  # as delivered
         self._reference: pin.SE3 | None = None
         self._pose_now = np.zeros(6)
         self._pose_filtered = np.zeros(6)
@@ -400,11 +431,12 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self.update(pose, wrench)
         limit = (1.0 - self._config.safety_margin) * self._config.w_max
         reading = np.array(wrench, dtype=float)
-        candidates = [reading, reading - self._K @ (self._pose_now - self._pose_filtered)]
-        delay = 0.5 * (self._config.wrench_filter_window - 1)  # [ticks]
-        if delay > 0.0 and len(self._history) > self._lag:
-            candidates.append(reading + (reading - self._history[0][1]) * (delay / self._lag))
-        gap = limit - max(weighted_wrench_norm(w, self._alpha) for w in candidates)
+        candidates = [reading]
+        delay = 0.5 * (self._config.sensor_filter_window - 1)  # [ticks]
+        if delay > 0.0 and len(self._readings) > self._lag:
+            candidates.append(reading + (reading - self._readings[0]) * (delay / self._lag))
+        length = self._config.limit_length
+        gap = limit - max(weighted_wrench_norm(w, length) for w in candidates)
         twist = self.excitation_twist(gap)
         band = 0.2 * self._config.w_max
         lost = 1.0 - min(1.0, max(0.0, gap / band))
@@ -415,8 +447,10 @@ class RecursiveLeastSquares(StiffnessEstimator):
         if self._reference is None:
             self._reference = pose.copy()
         self._pose_now = small_motion(pose, self._reference)
-        self._pose_filtered = self._filter.push(self._pose_now)
-        self._history.append((self._pose_filtered, np.array(wrench, dtype=float)))
+        self._pose_filtered = self._filters.pose(self._pose_now)
+        self._readings.append(np.array(wrench, dtype=float))
+        wrench = self._filters.wrench(wrench)
+        self._history.append((self._pose_filtered, wrench))
         if len(self._history) <= self._lag:
             return
         old_pose, old_wrench = self._history[0]

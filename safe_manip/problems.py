@@ -24,7 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._validation import as_rotation
-from .config import ControllerConfig, SensorConfig
+from .config import ControllerConfig, SensorConfig, sensor_mismatches
 from .environment import (
     Box,
     Bushing,
@@ -346,12 +346,24 @@ class _Reader:
             ) from exc
 
     def orientation(self, table: Mapping[str, Any], key: str) -> np.ndarray:
-        """``rotation`` (3×3 rows) or ``rpy`` [rad] of ``table``; identity if neither."""
+        """``rotation`` (3×3 rows) or ``rpy`` [rad] of ``table``; identity if neither.
+
+        Each rpy angle must be finite and within [−2π, 2π] rad: a larger one is almost surely
+        an angle in degrees (the format has no degree form of ``rpy``).
+        """
         self.exclusive(table, key, "rotation", "rpy")
         if "rotation" in table:
             return self.rotation(table["rotation"], _join(key, "rotation"))
         if "rpy" in table:
-            rpy = self.vector(table["rpy"], _join(key, "rpy"), 3, "rad")
+            rpy_key = _join(key, "rpy")
+            rpy = self.vector(table["rpy"], rpy_key, 3, "rad")
+            for i, angle in enumerate(rpy):
+                if abs(angle) > 2.0 * math.pi:
+                    raise self.fail(
+                        f"{rpy_key}[{i}]",
+                        f"must be an angle in [-2π, 2π] rad, got {angle!r} (rpy is in radians, "
+                        f"not degrees: {angle!r}° would be {math.radians(angle):.6g} rad)",
+                    )
             return np.asarray(pin.rpy.rpyToMatrix(*rpy))
         return np.eye(3)
 
@@ -382,6 +394,8 @@ class _Reader:
         environment = self.environment(doc["environment"])
         controller = self.config(doc.get("controller", {}), "controller", ControllerConfig)
         sensor = self.config(doc.get("sensor", {}), "sensor", SensorConfig)
+        for key, why in sensor_mismatches(controller, sensor):
+            raise self.fail(key, why)
         duration = self.nonnegative(doc["duration"], "duration", "s", positive=True)
         if duration < controller.dt:
             raise self.fail("duration", f"must be >= controller.dt = {controller.dt} s")
@@ -401,6 +415,15 @@ class _Reader:
         )
 
     def robot(self, value: Any) -> tuple[np.ndarray, pin.SE3 | None]:
+        """``q0`` (or ``q0_deg``) and ``tool`` of the ``robot`` table.
+
+        ``q0`` must lie within the PUMA 560's joint limits (``Puma560.q_lower/q_upper``) and
+        keep |sin q5| >= sin 5°, away from the wrist singularity (q5 = 0, joints 4 and 6
+        aligned). 5° sits just above the ≈ 4.6° (0.08 rad) where ``Puma560.twist_to_qdot``
+        starts damping near ``qn``: from closer, the arm could not follow the planned twist
+        exactly. The shipped problems start at |q5| = 45°, the campaign's random starts at
+        |q5| >= 20°.
+        """
         table = self.table(value, "robot")
         self.keys(table, "robot", (), ("q0", "q0_deg", "tool"))
         if ("q0" in table) == ("q0_deg" in table):
@@ -411,9 +434,30 @@ class _Reader:
                 + (", not both" if both else " (missing)"),
             )
         if "q0" in table:
-            q0 = self.vector(table["q0"], "robot.q0", 6, "rad")
+            key = "robot.q0"
+            q0 = self.vector(table["q0"], key, 6, "rad")
         else:
-            q0 = np.deg2rad(self.vector(table["q0_deg"], "robot.q0_deg", 6, "deg"))
+            key = "robot.q0_deg"
+            q0 = np.deg2rad(self.vector(table["q0_deg"], key, 6, "deg"))
+        robot = Puma560()  # limits and wrist margin do not depend on the tool
+        if not robot.within_limits(q0):
+            lower, upper = robot.q_lower, robot.q_upper
+            i = int(np.flatnonzero((q0 < lower) | (q0 > upper))[0])
+            raise self.fail(
+                f"{key}[{i}]",
+                f"joint {i + 1} at {math.degrees(q0[i]):.6g}° ({q0[i]:.6g} rad) is outside the "
+                f"PUMA 560's limits [{math.degrees(lower[i]):.6g}°, {math.degrees(upper[i]):.6g}°]"
+                f" = [{lower[i]:.6g}, {upper[i]:.6g}] rad",
+            )
+        margin = robot.wrist_singularity_margin(q0)  # |sin q5|
+        min_margin = math.sin(math.radians(5.0))
+        if margin < min_margin:
+            raise self.fail(
+                f"{key}[4]",
+                f"q5 = {math.degrees(q0[4]):.6g}° ({q0[4]:.6g} rad) is too close to the wrist "
+                f"singularity (q5 = 0: the axes of joints 4 and 6 align): |sin q5| = "
+                f"{margin:.3g} < sin 5° = {min_margin:.3g}; start with 5° <= |q5| <= 100°",
+            )
         tool = self.pose(table["tool"], "robot.tool") if "tool" in table else None
         return q0, tool
 
@@ -573,6 +617,9 @@ class _Reader:
 
     def config(self, value: Any, key: str, cls: type[Any]) -> Any:
         table = self.table(value, key)
+        for old, new in RENAMED_KEYS.get(key, {}).items():
+            if old in table:
+                raise self.fail(_join(key, old), f"was renamed: use {new}")
         names = tuple(f.name for f in dataclasses.fields(cls))
         self.keys(table, key, (), names)
         try:
@@ -581,6 +628,18 @@ class _Reader:
             raise self.fail(_join(key, exc.argument), str(exc)) from exc
         except (TypeError, ValueError, ArithmeticError) as exc:
             raise self.fail(key, f"invalid {cls.__name__}: {exc}") from exc
+
+
+#: Keys of earlier schemas, by table: what replaces them.
+RENAMED_KEYS = {
+    "controller": {
+        "wrench_filter_window": (
+            "controller.sensor_filter_window (the filter inside the sensor, = "
+            "sensor.filter_window) or controller.estimator_filter_window (the controller's own "
+            "filter for the estimator)"
+        ),
+    },
+}
 
 
 def _join(prefix: str, name: str) -> str:

@@ -7,6 +7,7 @@ import os
 import sys
 import tempfile
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,8 +72,8 @@ class Episode:
         energy: true stored energy (N,) [J], from its value at the start.
         energy_estimate: energy tracked by the controller from the work done (N,) [J].
         stiffness_estimate: K̂ used by the controller (N, 6, 6). stiffness_true: true K.
-        alpha: α used by the controller (N,) [m/rad].
-        wrench_ratio: true ‖Γ₆ w‖ / w_max with the controller's α (N,).
+        alpha: α̂ weighing the controller's objective (N,) [m/rad].
+        wrench_ratio: true ‖[f; m/L]‖ / w_max in the limit's fixed metric (N,).
         force_ratio: true ‖f‖ / w_max (N,).
         solve_time: QP solve time (N,) [s]. tick_time: wall time of ``step()`` (N,) [s].
         name, planner, solver, w_max: run metadata.
@@ -118,7 +119,7 @@ class Episode:
 
     @property
     def max_wrench_ratio(self) -> float:
-        """max over ticks of the true ‖Γ₆ w‖ / w_max."""
+        """max over ticks of the true ‖[f; m/L]‖ / w_max (the limit's fixed metric)."""
         return float(np.max(self.wrench_ratio))
 
     @property
@@ -184,7 +185,24 @@ class Episode:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Episode:
-        """Read an episode written by :meth:`save`; validate what it reads."""
+        """Read an episode written by :meth:`save`; validate what it reads.
+
+        Every per-tick array must have one entry per tick of ``t`` (N >= 1) and the shape, dtype
+        and values :func:`simulate` writes: floats, finite except where the simulator itself
+        writes NaN (``wrench`` where the sensor dropped out, ``task_error`` on ticks that planned
+        nothing, such as holds and retraces); ``t`` strictly increasing; every ``pose`` a rigid
+        transform (SE(3) within 1e-6); every ``status`` a :class:`~safe_manip.Status` value.
+
+        Args:
+            path: the ``.npz`` file.
+
+        Returns:
+            The episode (``qp`` empty and ``atlas`` ``None``: they are not saved).
+
+        Raises:
+            EpisodeFileError: if the file is missing or unreadable, or an array is missing or of
+                the wrong shape, dtype or value. The message names the file and the array.
+        """
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
@@ -200,28 +218,123 @@ class Episode:
         ]
         if missing:
             raise EpisodeFileError(f"{path}: missing arrays {missing}")
-        n = len(contents["t"])
-        for name in _ARRAYS:
-            if len(contents[name]) != n:
-                raise EpisodeFileError(
-                    f"{path}: `{name}` has {len(contents[name])} ticks, `t` has {n}"
-                )
-        shapes = {
-            "q": (6,),
-            "pose": (4, 4),
-            "wrench_true": (6,),
-            "twist": (6,),
-            "stiffness_estimate": (6, 6),
-            "stiffness_true": (6, 6),
+
+        def fail(name: str, message: str) -> EpisodeFileError:
+            return EpisodeFileError(f"{path}: `{name}`: {message}")
+
+        for key, value in contents.items():
+            if not isinstance(value, np.ndarray):  # NpzFile returns a non-.npy member as bytes
+                raise fail(key, "is not a .npy array (corrupt member)")
+
+        # Shape of one tick's entry; None: any size (one force per element).
+        tick_shapes: dict[str, tuple[int | None, ...]] = {name: () for name in _ARRAYS}
+        tick_shapes.update(
+            q=(6,),
+            pose=(4, 4),
+            wrench=(6,),
+            wrench_true=(6,),
+            element_forces=(None,),
+            twist=(6,),
+            stiffness_estimate=(6, 6),
+            stiffness_true=(6, 6),
+        )
+        t = contents["t"]
+        if t.ndim == 0:
+            raise fail(
+                "t", f"must be an array of shape (N,), one time per tick, got a 0-d array {t!r}"
+            )
+        if t.ndim != 1:
+            raise fail("t", f"must have shape (N,), one time per tick, got shape {t.shape}")
+        n = len(t)
+        if n == 0:
+            raise fail("t", "holds no ticks; an episode has at least one tick")
+        for name, shape in tick_shapes.items():
+            arr = contents[name]
+            expected = "(" + ", ".join(["N", *("n" if s is None else str(s) for s in shape)])
+            expected += ",)" if not shape else ")"
+            if arr.ndim == 0:
+                raise fail(name, f"must be an array of shape {expected}, got a 0-d array {arr!r}")
+            if len(arr) != n:
+                raise fail(name, f"has {len(arr)} ticks, `t` has {n}")
+            if arr.ndim != 1 + len(shape) or any(
+                s is not None and s != a for s, a in zip(shape, arr.shape[1:], strict=True)
+            ):
+                raise fail(name, f"has shape {arr.shape}, expected {expected} (N = {n} ticks)")
+            kind = "U" if name == "status" else "f"
+            if arr.dtype.kind != kind:
+                what = "strings (Status values)" if kind == "U" else "floats"
+                raise fail(name, f"must hold {what}, got dtype {arr.dtype}")
+
+        # Derived from the enum so that a new member is accepted without touching this.
+        valid = {s.value for s in Status}
+        status = contents["status"]
+        unknown = ~np.isin(status, list(valid))
+        if unknown.any():
+            first = int(np.flatnonzero(unknown)[0])
+            raise fail(
+                "status",
+                f"unknown status {str(status[first])!r} in tick {first}; expected one of "
+                f"{sorted(valid)}",
+            )
+
+        # NaN is written only where there is no value: the measured wrench of a sensor dropout,
+        # the task error of a tick that planned nothing (a hold or a retrace).
+        may_be_nan = {
+            "wrench": "NaN (sensor dropout)",
+            "task_error": "NaN (a tick that planned nothing)",
         }
-        for name, shape in shapes.items():
-            if contents[name].shape[1:] != shape:
-                raise EpisodeFileError(f"{path}: `{name}` has shape {contents[name].shape}")
+        for name in _ARRAYS:
+            if name == "status":
+                continue
+            values = contents[name]
+            bad = np.isinf(values) if name in may_be_nan else ~np.isfinite(values)
+            if bad.any():
+                first = int(np.argwhere(bad)[0][0])
+                if name in may_be_nan:
+                    message = f"±inf (first in tick {first}); only {may_be_nan[name]} is allowed"
+                else:
+                    message = f"non-finite values (first in tick {first})"
+                raise fail(name, message)
+
+        steps = np.diff(t)
+        if (steps <= 0.0).any():
+            k = int(np.flatnonzero(steps <= 0.0)[0])
+            raise fail(
+                "t",
+                f"must be strictly increasing, got t[{k + 1}] = {t[k + 1]!r} <= t[{k}] = {t[k]!r}",
+            )
+
+        pose = contents["pose"]
+        rotation = pose[:, :3, :3]
+        last_row = np.abs(pose[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
+        orthonormal = np.abs(np.swapaxes(rotation, 1, 2) @ rotation - np.eye(3)).max(axis=(1, 2))
+        not_se3 = (last_row > 1e-6) | (orthonormal > 1e-6) | (np.linalg.det(rotation) <= 0.0)
+        if not_se3.any():
+            k = int(np.flatnonzero(not_se3)[0])
+            raise fail(
+                "pose",
+                f"tick {k} is not a rigid transform (SE(3): last row [0, 0, 0, 1], rotation "
+                f"orthonormal within 1e-6 with det +1), got {pose[k].tolist()}",
+            )
+
+        for key in ("name", "planner", "solver"):
+            value = contents[key]
+            if value.shape != () or value.dtype.kind != "U":
+                raise fail(key, f"must be a 0-d string array, got {value!r}")
+        w_max = contents["w_max"]
+        if (
+            w_max.shape != ()
+            or w_max.dtype.kind not in "fiu"
+            or not np.isfinite(w_max)
+            or not w_max > 0.0
+        ):
+            raise fail("w_max", f"must be a finite positive scalar [N], got {w_max!r}")
+
         kwargs: dict[str, Any] = {name: contents[name] for name in _ARRAYS}
-        kwargs["status"] = contents["status"].astype(str)
+        kwargs["status"] = status.astype(str)
         for key in ("name", "planner", "solver"):
             kwargs[key] = str(contents[key])
-        kwargs["w_max"] = float(contents["w_max"])
+        kwargs["w_max"] = float(w_max)
         return cls(**kwargs)
 
 
@@ -248,6 +361,7 @@ def simulate(
     progress: bool = False,
     record_qp: bool = False,
     stop_at_goal: bool = True,
+    latency: int | None = None,
 ) -> Episode:
     """Run ``problem`` in closed loop: Puma560 + force sensor + spring environment.
 
@@ -265,6 +379,8 @@ def simulate(
         progress: print a progress bar on stderr.
         record_qp: keep every tick's ``qpsolvers.Problem`` in ``Episode.qp``.
         stop_at_goal: end the run at the first tick that reports the goal reached.
+        latency: ticks after which the simulated joints execute a command (default: the
+            controller's declared ``command_latency``; another value tests a wrong declaration).
 
     Returns:
         The recorded :class:`Episode`.
@@ -314,6 +430,9 @@ def simulate(
     status: list[str] = []
     qps: list[Any] = []
     q = np.array(problem.q0, dtype=float)
+    # The joints execute each command `latency` ticks after step() returned it.
+    delay = config.command_latency if latency is None else latency
+    commands: deque[np.ndarray] = deque([np.zeros(6)] * delay)
     energy0: float | None = None
     started = time.perf_counter()
     every = max(1, n_ticks // 100)
@@ -349,9 +468,8 @@ def simulate(
         rec["energy_estimate"][k] = manip.energy.energy
         rec["stiffness_estimate"][k] = result.stiffness
         rec["stiffness_true"][k] = rotate_stiffness(K_task, task_to_world)
-        alpha = result.alpha if np.isfinite(result.alpha) else manip._last_alpha
-        rec["alpha"][k] = alpha
-        rec["wrench_ratio"][k] = weighted_wrench_norm(w_true, alpha) / config.w_max
+        rec["alpha"][k] = result.alpha
+        rec["wrench_ratio"][k] = weighted_wrench_norm(w_true, config.limit_length) / config.w_max
         rec["force_ratio"][k] = np.linalg.norm(w_true[:3]) / config.w_max
         rec["solve_time"][k] = result.solve_time
         rec["tick_time"][k] = tick_time
@@ -362,7 +480,8 @@ def simulate(
             _progress(k + 1, n_ticks, started)
         if stop_at_goal and result.status is Status.GOAL_REACHED:
             break
-        q = q + result.qdot * config.dt
+        commands.append(result.qdot)
+        q = q + commands.popleft() * config.dt
     n = k + 1
     if progress and n < n_ticks:
         _progress(n_ticks, n_ticks, started)

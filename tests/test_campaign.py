@@ -65,7 +65,8 @@ def test_oracle_on_the_paper_triangle():
     reach_a = reachability(a.environment, a.goal, a.controller)
     reach_b = reachability(b.environment, b.goal, b.controller)
     assert reach_a.verdict == "reachable"
-    assert reach_a.path_peak == pytest.approx(18.3 / 25.0, abs=0.01)  # problems/README.md
+    # In the limit's fixed metric ‖[f; m/L]‖ (L = 0.1 m): 16.8 N (18.3 N with α̂, before).
+    assert reach_a.path_peak == pytest.approx(16.78 / 25.0, abs=0.01)
     assert reach_b.verdict == "unreachable"
     assert reach_b.goal_ratio >= 1.15
 
@@ -147,7 +148,14 @@ def test_cli_campaign_prints_the_figures_and_saves_json(tmp_path, capsys):
     code = main(["campaign", "--trials", "2", "--seed", "4", "--workers", "1", "--out", str(out)])
     text = capsys.readouterr().out
     assert code == 0
-    for figure in ("trials", "ticks", "violations", "max ‖Γ₆w‖/w_max", "goals reached", "faults"):
+    for figure in (
+        "trials",
+        "ticks",
+        "violations",
+        "max ‖[f;m/L]‖/w_max",
+        "goals reached",
+        "faults",
+    ):
         assert figure in text
     assert load_report(out).summary()["trials"] == 2
 

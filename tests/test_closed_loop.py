@@ -22,7 +22,7 @@ def paper_setup(problem: sm.Problem) -> sm.Problem:
     return dataclasses.replace(
         problem,
         sensor=sm.SensorConfig(),
-        controller=problem.controller.replace(estimator="probe", wrench_filter_window=1),
+        controller=problem.controller.replace(estimator="probe", estimator_filter_window=1),
     )
 
 

@@ -29,9 +29,18 @@ from safe_manip.spatial import rotate_stiffness
 
 
 def triangle(goal: str = "a", duration: float = 2.5, **controller: object) -> sm.Problem:
-    """The paper's triangle, ideal sensor, a 0.6 s probe for K (unless overridden)."""
+    """The paper's triangle, ideal sensor, a 0.6 s probe for K (unless overridden).
+
+    No filter anywhere (the ideal sensor is raw, ``sensor_filter_window = 1``, and the
+    controller's own estimator filter is off) unless a test asks for one.
+    """
     problem = sm.load_problem(f"problems/triangle_goal_{goal}.toml")
-    settings_ = {"estimator": "probe", "probe_duration": 0.1, "wrench_filter_window": 1}
+    settings_ = {
+        "estimator": "probe",
+        "probe_duration": 0.1,
+        "sensor_filter_window": 1,
+        "estimator_filter_window": 1,
+    }
     settings_.update(controller)
     return problem.replace(
         sensor=sm.SensorConfig(),
@@ -115,22 +124,28 @@ def test_bias_drift_within_the_margin_never_exceeds_the_limit():
 
 def test_sensor_noise_through_the_filter_with_rls_is_safe():
     sensor = sm.SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=50)
-    problem = triangle("b", duration=3.5, estimator="rls", wrench_filter_window=50)
+    problem = triangle("b", duration=3.5, estimator="rls", sensor_filter_window=50)
+    assert not sm.config.sensor_mismatches(problem.controller, sensor)  # declared correctly
     assert_safe(closed_loop(problem.replace(sensor=sensor)))
 
 
 def test_probe_estimator_with_a_filtered_sensor_is_safe():
-    problem = triangle("b", wrench_filter_window=50).replace(
+    problem = triangle("b", sensor_filter_window=50).replace(
         sensor=sm.SensorConfig(filter_window=50)
     )
+    assert not sm.config.sensor_mismatches(problem.controller, problem.sensor)
     assert_safe(closed_loop(problem))
 
 
 def test_the_probe_estimate_is_not_biased_by_the_sensor_filter():
     """Campaign 2026 trial 559: pairing the pose now with the filtered wrench gave K̂ ≈ 0.5 K
-    (49 % error here) with a 50-sample filter on 75 ms legs; the probe filters its poses alike."""
-    problem = triangle("b", duration=1.0, wrench_filter_window=50, probe_duration=0.15)
+    (49 % error here) with a 50-sample filter on 75 ms legs; the probe filters its poses alike.
+
+    1.5 s: the start-up lag check (step, hold, step back: 0.3 s with this filter) comes before
+    the 0.9 s probe."""
+    problem = triangle("b", duration=1.5, sensor_filter_window=50, probe_duration=0.15)
     problem = problem.replace(sensor=sm.SensorConfig(filter_window=50))
+    assert not sm.config.sensor_mismatches(problem.controller, problem.sensor)
     estimator = sm.ProbeEstimator(problem.controller)
     closed_loop(problem, estimator=estimator)
     assert estimator.ready

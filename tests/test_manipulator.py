@@ -19,7 +19,7 @@ def _probed_manipulator(config: sm.ControllerConfig | None = None) -> sm.SafeMan
     """A manipulator whose estimator already holds a stiffness (probe skipped)."""
     robot = sm.Puma560()
     goal = robot.fk(robot.qn) * pin.SE3(np.eye(3), np.array([0.02, 0.01, 0.0]))
-    config = (config or sm.ControllerConfig()).replace(estimator="probe")
+    config = (config or sm.ControllerConfig()).replace(estimator="probe", lag_check=False)
     manip = sm.SafeManipulator(robot, goal, config)
     estimator = manip.estimator
     assert isinstance(estimator, sm.ProbeEstimator)
@@ -95,14 +95,24 @@ def test_probe_runs_first_and_yields_a_stiffness():
     assert manip.step(robot.qn, np.zeros(6)).status is sm.Status.PROBING
 
 
-def test_above_the_limit_the_tick_recovers():
+def test_above_the_planning_limit_the_tick_recovers():
     manip = _probed_manipulator()
     q = manip.robot.qn.copy()
-    # 30 N pulling towards −x while the goal is at +x: the wrench must come down first.
-    result = manip.step(q, np.array([-30.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    # 24.2 N pulling towards −x (above the 23.75 N planning limit, the bound 24.7 N within
+    # w_max) while the goal is at +x: the wrench must come down first.
+    result = manip.step(q, np.array([-24.2, 0.0, 0.0, 0.0, 0.0, 0.0]))
     assert result.status is sm.Status.RECOVERING
     assert result.slack > 0.0
-    assert np.linalg.norm(result.predicted_wrench[:3]) < 30.0
+    assert np.linalg.norm(result.predicted_wrench[:3]) < 24.2
+
+
+def test_a_start_above_the_limit_holds_and_says_why():
+    """No pose was ever measured within the limit: the way out has nowhere to go."""
+    manip = _probed_manipulator()
+    result = manip.step(manip.robot.qn.copy(), np.array([-30.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    assert result.status is sm.Status.RECOVERING
+    assert not np.any(result.qdot)
+    assert "no pose measured within the limit" in result.message
 
 
 @pytest.mark.parametrize(

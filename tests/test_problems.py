@@ -16,7 +16,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from safe_manip.config import ControllerConfig
+from safe_manip.config import (
+    ControllerConfig,
+    SensorConfig,
+    sensor_mismatches,
+    sensor_noise_bound,
+)
 from safe_manip.environment import Bushing, LineSpring, Membrane, RegionLimited
 from safe_manip.exceptions import ProblemError
 from safe_manip.problems import Problem, load_problem, problem_from_dict
@@ -73,6 +78,8 @@ def test_shipped_problem_loads(path: Path) -> None:
     assert problem.controller.dt == 1e-3
     assert problem.controller.w_max == W_MAX
     assert problem.expect_reachable is not None
+    # The declared sensor is the sensor (the loader refuses a mismatch).
+    assert sensor_mismatches(problem.controller, problem.sensor) == []
     # The start is an equilibrium: the object rests at the task-frame origin.
     w0 = problem.environment.wrench(pin.SE3.Identity())
     assert np.linalg.norm(w0) < 1e-5
@@ -84,17 +91,21 @@ def test_shipped_problem_loads(path: Path) -> None:
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_expected_outcome_matches_the_wrench_along_the_path(path: Path) -> None:
-    """Along the straight path, ‖Γ₆ w‖ with the local α stays <= 0.8 w_max if reachable, and
-    exceeds w_max if not."""
+    """Along the straight path, the limited ‖[f; m/L]‖ (and the paper's ‖Γ₆ w‖ with the local
+    α) stays <= 0.8 w_max if reachable, and exceeds w_max if not."""
     problem = load_problem(path)
-    worst = 0.0
+    length = problem.controller.limit_length
+    worst = worst_paper = 0.0
     for pose in path_samples(problem.goal):
         w, K = problem.environment.wrench_and_stiffness(pose)
-        worst = max(worst, weighted_wrench_norm(w, stiffness_alpha(K)))
+        worst = max(worst, weighted_wrench_norm(w, length))
+        worst_paper = max(worst_paper, weighted_wrench_norm(w, stiffness_alpha(K)))
     if problem.expect_reachable:
         assert worst <= 0.8 * W_MAX
+        assert worst_paper <= 0.8 * W_MAX
     else:
         assert worst > W_MAX
+        assert worst_paper > W_MAX
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
@@ -158,8 +169,10 @@ def test_triangle_goal_a_is_within_the_limit_along_the_path() -> None:
     alpha_start = stiffness_alpha(env.stiffness(pin.SE3.Identity()))
     alpha_goal = stiffness_alpha(env.stiffness(problem.goal))
     assert 0.0 < alpha_start < alpha_goal < 0.1  # [m]
+    length = problem.controller.limit_length
     for pose in path_samples(problem.goal):
         assert max(_weighted_norms(problem, pose, [alpha_start, alpha_goal])) <= 0.8 * W_MAX
+        assert _weighted_norms(problem, pose, [length])[0] <= 0.8 * W_MAX  # the limit's metric
         assert np.max(env.element_forces(pose)) <= W_MAX
     assert problem.expect_reachable is True
 
@@ -170,6 +183,9 @@ def test_triangle_goal_b_is_beyond_the_limit() -> None:
     alpha_start = stiffness_alpha(env.stiffness(pin.SE3.Identity()))
     alpha_goal = stiffness_alpha(env.stiffness(problem.goal))
     assert min(_weighted_norms(problem, problem.goal, [alpha_start, alpha_goal])) >= 1.15 * W_MAX
+    # ... and in the limit's fixed metric ‖[f; m/L]‖.
+    length = problem.controller.limit_length
+    assert _weighted_norms(problem, problem.goal, [length])[0] >= 1.15 * W_MAX
     # Even the force alone (any α) is beyond the limit.
     assert np.linalg.norm(env.wrench(problem.goal)[:3]) >= 1.15 * W_MAX
     assert problem.expect_reachable is False
@@ -429,6 +445,9 @@ dt = 1e-3
 w_max = 25.0
 planner = "qp"
 fast_path = true
+sensor_filter_window = 10
+noise_bound = 0.5
+estimator_filter_window = 20
 
 [sensor]
 force_noise = 0.01
@@ -559,9 +578,30 @@ BAD_CASES = [
     pytest.param("w_max = 25.0", "w_max = -25.0", "controller.w_max", id="bad controller value"),
     pytest.param('planner = "qp"', "planner = 3", "controller.planner", id="bad controller type"),
     pytest.param(
-        "filter_window = 10", "filter_window = 10.5", "sensor.filter_window", id="bad sensor type"
+        "\nfilter_window = 10",
+        "\nfilter_window = 10.5",
+        "sensor.filter_window",
+        id="bad sensor type",
     ),
     pytest.param("duration = 2.0", "duration = 1e-4", "duration", id="duration shorter than dt"),
+    pytest.param(
+        "fast_path = true",
+        "fast_path = true\nwrench_filter_window = 10",
+        "controller.wrench_filter_window",
+        id="renamed controller key",
+    ),
+    pytest.param(
+        "sensor_filter_window = 10",
+        "sensor_filter_window = 1",
+        "controller.sensor_filter_window",
+        id="sensor filter not declared",
+    ),
+    pytest.param(
+        "noise_bound = 0.5",
+        "noise_bound = 0.01",
+        "controller.noise_bound",
+        id="noise bound too small",
+    ),
     pytest.param(
         "[goal]\n",
         "[goal]\nplanar = [0.0, 0.0, 0.0]\n",
@@ -589,6 +629,8 @@ def test_base_toml_is_valid(tmp_path: Path) -> None:
     problem = load_problem(path)
     assert len(problem.environment) == 4
     assert problem.sensor.filter_window == 10
+    assert problem.controller.sensor_filter_window == 10
+    assert problem.controller.estimator_filter_window == 20
 
 
 @pytest.mark.parametrize(("old", "new", "key"), BAD_CASES)
@@ -602,6 +644,71 @@ def test_bad_file_names_file_and_key(tmp_path: Path, old: str, new: str, key: st
     message = str(info.value)
     assert "bad_problem.toml" in message
     assert key in message
+
+
+def test_wrench_filter_window_is_refused_naming_its_replacements(tmp_path: Path) -> None:
+    """The old ``controller.wrench_filter_window`` is refused, naming the keys that replace it
+    (the sensor's filter and the controller's own), whatever its value."""
+    for value in (1, 200):
+        path = tmp_path / f"old_schema_{value}.toml"
+        text = _apply(
+            BASE_TOML, "fast_path = true", f"fast_path = true\nwrench_filter_window = {value}"
+        )
+        path.write_text(text, encoding="utf-8")
+        with pytest.raises(ProblemError) as info:
+            load_problem(path)
+        assert info.value.key == "controller.wrench_filter_window"
+        message = str(info.value)
+        assert "controller.sensor_filter_window" in message
+        assert "controller.estimator_filter_window" in message
+        assert f"old_schema_{value}.toml" in message
+
+
+@pytest.mark.parametrize(("declared", "actual"), [(1, 10), (10, 1), (50, 200)])
+def test_a_sensor_filter_mismatch_is_refused(tmp_path: Path, declared: int, actual: int) -> None:
+    """The controller must be told the filter the readings come through: either way wrong."""
+    controller = ControllerConfig(sensor_filter_window=declared)
+    sensor = SensorConfig(filter_window=actual)
+    keys = [key for key, _ in sensor_mismatches(controller, sensor)]
+    assert keys == ["controller.sensor_filter_window"]
+    assert sensor_mismatches(controller.replace(sensor_filter_window=actual), sensor) == []
+    path = tmp_path / "mismatch.toml"
+    text = _apply(BASE_TOML, "sensor_filter_window = 10", f"sensor_filter_window = {declared}")
+    text = _apply(text, "\nfilter_window = 10\n", f"\nfilter_window = {actual}\n")
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ProblemError) as info:
+        load_problem(path)
+    assert info.value.key == "controller.sensor_filter_window"
+    assert f"sensor.filter_window = {actual}" in str(info.value)
+
+
+def test_a_too_small_noise_bound_is_refused(tmp_path: Path) -> None:
+    """``noise_bound`` must cover the sensor's noise after its filter, plus its bias."""
+    sensor = SensorConfig(force_noise=0.05, torque_noise=0.0025, force_bias=0.1, filter_window=10)
+    needed = sensor_noise_bound(sensor, 0.1)
+    # 5σ of sqrt(3 σ_f² + 3 (σ_t/L)²) / √N, plus the bias's norm √3 · 0.1 N.
+    sigma = math.sqrt(3 * 0.05**2 + 3 * (0.0025 / 0.1) ** 2) / math.sqrt(10)
+    assert needed == pytest.approx(5 * sigma + math.sqrt(3) * 0.1, rel=1e-12)
+    controller = ControllerConfig(sensor_filter_window=10, limit_length=0.1)
+    assert sensor_mismatches(controller.replace(noise_bound=needed), sensor) == []
+    too_small = controller.replace(noise_bound=0.99 * needed)
+    assert [key for key, _ in sensor_mismatches(too_small, sensor)] == ["controller.noise_bound"]
+    # Both wrong: both named.
+    both = too_small.replace(sensor_filter_window=1)
+    assert [key for key, _ in sensor_mismatches(both, sensor)] == [
+        "controller.sensor_filter_window",
+        "controller.noise_bound",
+    ]
+    path = tmp_path / "noisy.toml"
+    text = _apply(BASE_TOML, "force_noise = 0.01", "force_noise = 0.5")  # needs ~1.37 N
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ProblemError) as info:
+        load_problem(path)
+    assert info.value.key == "controller.noise_bound"
+    assert "noisy.toml" in str(info.value)
+    covered = _apply(text, "noise_bound = 0.5", "noise_bound = 1.5")
+    path.write_text(covered, encoding="utf-8")
+    assert load_problem(path).controller.noise_bound == 1.5
 
 
 def test_element_not_a_table_names_the_element(tmp_path: Path) -> None:

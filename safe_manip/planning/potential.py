@@ -3,8 +3,8 @@
 J(δ) = task + κE + ρ / (w_lim − ‖Γ₆ w‖) (Eqs. 2–11), each term predicted for a small motion δ
 from the current measurements with the local model (w(δ) = w_e − K̂δ, E(δ) = E − w_eᵀδ +
 ½δᵀK_sδ). ∇J is evaluated numerically by central differences, as the paper does, and the
-twist is ξ ∝ −∇J, scaled uniformly into the speed bounds. Nothing but the barrier keeps the
-wrench below the limit, so this planner can overshoot; it is here for comparison.
+twist is ξ ∝ −∇J, scaled uniformly into the speed bounds. Its barrier can overshoot; the
+twist still passes the controller's safety layer (:mod:`safe_manip.safety`), like every motion.
 """
 
 from __future__ import annotations
@@ -18,6 +18,11 @@ from .qp import DEFAULT_ALPHA, symmetric_psd_part, task_weights
 
 #: Step of the numerical gradient [m or rad].
 GRADIENT_STEP = 1e-6
+
+
+def _limit_length(config: ControllerConfig, alpha: float) -> float:
+    """Length [m] of the planning limit's metric: the fixed L, or α̂ as in the paper."""
+    return alpha if config.planning_metric == "paper" else config.limit_length
 
 
 def potential(
@@ -36,7 +41,7 @@ def potential(
     K_s = symmetric_psd_part(stiffness)
     predicted_energy = energy - float(wrench @ delta) + 0.5 * float(delta @ K_s @ delta)
     w_lim = (1.0 - config.safety_margin) * config.w_max
-    gap = w_lim - weighted_wrench_norm(wrench - stiffness @ delta, alpha)
+    gap = w_lim - weighted_wrench_norm(wrench - stiffness @ delta, _limit_length(config, alpha))
     if gap <= 0.0:
         return float("inf")
     return task + config.kappa * predicted_energy + config.barrier_rho / gap
@@ -71,7 +76,8 @@ def potential_twist(
             gradient[i] = (plus - minus) / (2.0 * GRADIENT_STEP)
     if not np.any(gradient):
         # On the barrier: move down the wrench norm, ∇‖Γ₆(w − K̂δ)‖ = −K̂ᵀΓ₆² w / ‖Γ₆ w‖.
-        weights = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
+        length = _limit_length(config, alpha)
+        weights = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
         gradient = -stiffness.T @ (weights**2 * wrench)
         gradient /= max(float(np.linalg.norm(gradient)), 1e-12)
     twist = -0.5 * config.task_gain * gradient

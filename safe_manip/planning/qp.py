@@ -21,9 +21,10 @@ stationary point of the paper's J, i.e. the goal offset by κW⁻²w_e/2 (κ is 
 that this bias is far below the goal tolerance). The barrier of Eq. 10 is replaced by the hard
 constraint below. Dividing by dt² expresses the objective in ξ.
 
-**Wrench limit (Eq. 10), linearised.** The wrench after the tick is predicted as
-w⁺ = w_e − K̂ ξ dt. With h(w) = w_lim − ‖Γ₆ w‖ (w_lim = (1 − margin)·w_max, Γ₆ = diag(1, 1, 1,
-1/α, 1/α, 1/α), see :func:`~safe_manip.spatial.weighted_wrench_norm`) the constraint is the
+**Planning limit (Eq. 10), linearised — the estimate's part.** The wrench after the tick is
+predicted as w⁺ = w_e − K̂ ξ dt. With h(w) = w_lim − ‖Γ₆ w‖ (w_lim = (1 − margin)·w_max,
+Γ₆ = diag(1, 1, 1, 1/L, 1/L, 1/L) with the limit's fixed length L, or 1/α̂ with
+``planning_metric="paper"``, see :func:`~safe_manip.spatial.weighted_wrench_norm`) the row is the
 first-order expansion of the discrete-time barrier h(w⁺) >= (1 − γ) h(w_e) about the measured
 wrench — the tangent plane of the norm at w_e:
 
@@ -37,8 +38,11 @@ would let ‖Γ₆ w⁺‖ exceed w_lim by the second-order term ‖P⊥ Γ₆ K
 trust region on the predicted wrench change, |Γ₆ K̂ ξ dt|_i <= Δ_w per component, bounds that
 term by 3Δ_w²/‖Γ₆ w_e‖ (≈ 5e-3 N at the defaults) and keeps every step inside the region where
 the linear model is valid. Because each tick re-linearises about the *measured* wrench, model
-errors do not accumulate: an estimate K̂ with relative error ε overshoots by at most
-ε·√6·Δ_w, which the safety margin covers for ε up to ~1 at the defaults.
+errors do not accumulate. This row lets a good estimate drive the robot along the limit at
+full speed; it is *not* what keeps the environment safe: a wrong K̂ (blind, scaled, stale)
+makes it wrong. The guarantee is the safety layer's (:mod:`safe_manip.safety`): from declared
+bounds alone it gives a motion budget per tick, which enters here as bounds on the twist
+(``twist_limit``).
 
 **Always feasible.** ξ = 0 with s = max(0, −γh) satisfies every row, so the QP is feasible even
 when the measured wrench is already above the limit; the exact ℓ1 penalty ρ·s makes the tick
@@ -191,6 +195,7 @@ def build_qp(
     stiffness_psd: np.ndarray | None = None,
     excitation: np.ndarray | None = None,
     speed_scale: float = 1.0,
+    twist_limit: np.ndarray | None = None,
 ) -> TickQP:
     """Build one tick's QP (see the module docstring for the formulation).
 
@@ -210,6 +215,9 @@ def build_qp(
             applies to the total twist, so the wrench limit holds with the excitation included.
         speed_scale: fraction in [0, 1] of the speed bounds the twist may use, the excitation
             coming on top; less than 1 while re-identifying K.
+        twist_limit: per-axis bounds on |ξ_i| (6,) [m/s, rad/s] on top of the speed bounds:
+            the safety layer's motion budget (:meth:`~safe_manip.safety.WrenchBound.twist_bounds`),
+            which every twist, excitation included, must respect.
 
     Returns:
         The tick's :class:`TickQP`.
@@ -239,6 +247,8 @@ def build_qp(
     # whatever bound binds — and stays on that line when it stops and resumes.
     v, w = config.max_linear_speed, config.max_angular_speed
     bound = np.array([v, v, v, w, w, w])
+    if twist_limit is not None:
+        bound = np.minimum(bound, twist_limit)
     shift = np.zeros(N_TWIST) if excitation is None else np.asarray(excitation, dtype=float)
     nominal = -(step / dt) * np.linalg.solve(P[:N_TWIST, :N_TWIST], gradient)
     # (just inside the box, so that the bound is not degenerate-active at the optimum)
@@ -248,8 +258,10 @@ def build_qp(
     target = min(1.0, scale) * nominal + shift
     q = np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
 
-    # Wrench limit: tangent plane of ‖Γ₆ w‖ at the measured wrench.
-    gamma_w = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
+    # Planning limit: tangent plane of ‖Γ w‖ at the measured wrench, in the limit's fixed
+    # metric (or, to reproduce the paper, its Γ₆ with α̂).
+    length = alpha if config.planning_metric == "paper" else config.limit_length
+    gamma_w = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
     weighted = gamma_w * wrench
     norm = float(np.linalg.norm(weighted))
     w_lim = (1.0 - config.safety_margin) * config.w_max

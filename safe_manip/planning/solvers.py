@@ -1,8 +1,9 @@
 """Solving the tick QP: the qpsolvers reference path, the persistent OSQP fast path, fallbacks.
 
-Every answer is verified before use: finite, inside the bounds and satisfying Gx <= h to
-:data:`FEASIBILITY_TOL`. A doubtful answer is shrunk towards zero until it is feasible; a
-non-finite one, or a solver that fails, makes the tick hold still. The outcome says which.
+Every answer is verified before use: finite, inside the bounds, satisfying Gx <= h to
+:data:`FEASIBILITY_TOL`, and needing no more wrench-limit slack than standing still. A
+doubtful answer is shrunk towards zero until it is feasible; a non-finite one, or a solver that
+fails, makes the tick hold still. The outcome says which.
 """
 
 from __future__ import annotations
@@ -111,20 +112,28 @@ def _finish(tick: TickQP, x: np.ndarray | None, solve_time: float, why: str) -> 
             why or "solver returned no finite solution",
         )
     twist = x[:N_TWIST].copy()
-    if constraint_violation(tick, x) <= FEASIBILITY_TOL:
+    violation = constraint_violation(tick, x)
+    # The least slack a tick needs is what standing still needs (ξ = 0 is feasible): an answer
+    # that needs more asks for more wrench than standing still, whatever slack it reports.
+    excess = tick.required_slack(twist) - tick.required_slack(np.zeros(N_TWIST))
+    if violation <= FEASIBILITY_TOL and excess <= FEASIBILITY_TOL:
         slack = max(float(x[N_TWIST]), tick.required_slack(twist))
         active = abs(float(tick.limit_row @ twist) - slack - tick.gamma * tick.limit_value) < 1e-6
         return SolveOutcome(twist, slack, SolveStatus.OPTIMAL, solve_time, active)
     scale = tick.safe_scale(twist)
     shrunk = scale * twist
+    why = (
+        f"answer violated constraints by {violation:.3g}"
+        if violation > FEASIBILITY_TOL
+        else f"answer needs {excess:.3g} N more slack than standing still"
+    )
     return SolveOutcome(
         shrunk,
         tick.required_slack(shrunk),
         SolveStatus.SHRUNK if scale > 0.0 else SolveStatus.FAILED,
         solve_time,
         True,
-        f"answer violated constraints by {constraint_violation(tick, x):.3g}; "
-        f"scaled by {scale:.3g}",
+        f"{why}; scaled by {scale:.3g}",
     )
 
 
