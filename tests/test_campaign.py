@@ -11,6 +11,7 @@ import pytest
 import safe_manip as sm
 from safe_manip.campaign import (
     FAMILIES,
+    FAULTS,
     LIMIT_SLACK,
     CampaignFileError,
     load_report,
@@ -180,16 +181,19 @@ def campaign_of_50() -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding (issue 7): seed 2024 trial 29 (membrane + line spring, probe K̂, noise, "
-    "50-sample filter) limit-cycles at the limit: the true ‖Γ₆w‖ swings 0.83–1.056 w_max at "
-    "~15 Hz while the filtered view, 25 ms late, swings 0.91–0.97 (with the true α: 0.97 at "
-    "most); the per-tick trust region (0.2 N) allows ~5 N of change within the filter's delay, "
-    "more than the 5 % margin. It appeared when the probe stopped under-estimating K (3eef156)",
-)
 def test_campaign_of_50_trials_is_safe(campaign_of_50):
     assert campaign_of_50["violations"] == 0, campaign_of_50["violation_details"]
+
+
+@pytest.mark.slow
+def test_the_trial_29_limit_cycle_stays_within_the_limit():
+    """Seed 2024 trial 29 as drawn before the estimate faults existed (membrane + line spring,
+    probe K̂, noise, 50-sample filter): it limit-cycled to 1.056 w_max (α̂ metric) on main; the
+    safety budget keeps the true ‖[f; m/L]‖ at 0.863 w_max."""
+    record = run_trial(2024, 29, FAULTS[:10])
+    assert record["fault"] == "sensor_noise"
+    assert record["fault_detail"]["filter_window"] == 50
+    assert record["violation_counts"] == {}
 
 
 @pytest.mark.slow
