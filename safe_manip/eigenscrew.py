@@ -15,10 +15,10 @@ spring along a screw axis with a pitch (Eq. 15) and is classified by its stiffne
 Conventions (DESIGN.md section 3): K is (6, 6) with δw = −K δξ, twist ξ = [δ; θ], wrench
 w = [f; m] about K's reference point, in K's axes. An eigenvector e = [a; b] of a symmetric K is
 a twist and, through K e = λ e, the wrench it causes. Its **pitch** is read as the paper's
-results read it (DESIGN.md): as a wrench, h = f·m / |f|², so h ≈ 0 is a translational (force)
-axis and large |h| a rotational one; a pure moment (f = 0) has h = ±inf. Table II's column
+results read it (DESIGN.md): as a wrench, ``h = f·m / |f|²``, so h ≈ 0 is a translational (force)
+axis and large ``|h|`` a rotational one; a pure moment (f = 0) has h = ±inf. Table II's column
 headings (h < γ_θ "rotation", h > γ_x "translation") contradict that text: they hold for the
-*twist* pitch δ·θ / |θ|². Both pitches are kept; :func:`classify_axes` documents which one
+*twist* pitch ``δ·θ / |θ|²``. Both pitches are kept; :func:`classify_axes` documents which one
 decides what.
 """
 
@@ -29,10 +29,11 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
 from ._validation import as_matrix, as_positive, as_vector
 from .exceptions import InvalidArgumentError
-from .spatial import cross3, shift_stiffness, shift_wrench
+from .spatial import shift_stiffness, shift_twist, shift_wrench
 
 __all__ = [
     "DEFAULT_LENGTH_SCALE",
@@ -83,12 +84,15 @@ class Line(NamedTuple):
     @property
     def moment(self) -> np.ndarray:
         """Plücker moment m = p × l (3,)."""
-        return cross3(self.point, self.direction)
+        return self.plucker[3:]
 
     @property
     def plucker(self) -> np.ndarray:
-        """Plücker coordinates [l; m] (6,) about the reference point."""
-        return np.concatenate([self.direction, self.moment])
+        """Plücker coordinates [l; m] (6,) about the reference point.
+
+        The unit force along the line, carried from its point p to the reference point.
+        """
+        return shift_wrench(np.concatenate([self.direction, np.zeros(3)]), self.point)
 
     def moved(self, rotation: np.ndarray | None = None, offset: np.ndarray | None = None) -> Line:
         """The same line in other coordinates: p ↦ R p + offset (old → new frame)."""
@@ -106,7 +110,7 @@ def _line(direction: np.ndarray, point: np.ndarray) -> Line:
 
 
 def axis_angle(u: np.ndarray, v: np.ndarray) -> float:
-    """Angle between two undirected axes, acos(|u·v|) [rad] in [0, π/2] (ScrewNet's metric)."""
+    """Angle between two undirected axes, ``acos(|u·v|)`` [rad] in [0, π/2] (ScrewNet's metric)."""
     a = np.asarray(u, dtype=float)
     b = np.asarray(v, dtype=float)
     c = abs(float(a @ b)) / (float(np.linalg.norm(a)) * float(np.linalg.norm(b)))
@@ -120,13 +124,12 @@ def line_distance(a: Line, b: Line, parallel_tol: float = 1e-9) -> float:
 
         d = \\frac{|l_1 \\cdot m_2 + l_2 \\cdot m_1|}{|l_1 \\times l_2|}
 
-    Parallel lines (|l₁ × l₂| <= ``parallel_tol``) have no unique closest pair: their constant
-    distance |l₁ × (p₂ − p₁)| is returned.
+    Parallel lines (``|l₁ × l₂| <= parallel_tol``) have no unique closest pair: their constant
+    distance ``|l₁ × (p₂ − p₁)|`` is returned.
     """
-    cross = cross3(a.direction, b.direction)
-    s = float(np.linalg.norm(cross))
+    s = float(np.linalg.norm(pin.skew(a.direction) @ b.direction))
     if s <= parallel_tol:
-        return float(np.linalg.norm(cross3(a.direction, b.point - a.point)))
+        return float(np.linalg.norm(pin.skew(a.direction) @ (b.point - a.point)))
     return abs(float(a.direction @ b.moment + b.direction @ a.moment)) / s
 
 
@@ -155,9 +158,9 @@ class Eigenscrews:
             entry is positive. Within a degenerate eigenspace (a repeated or a zero eigenvalue,
             any basis is an eigenbasis) the basis of purest translations and rotations is chosen,
             so the result does not depend on round-off.
-        pitches: (6,) wrench pitch h = f·m / |f|² [length]; ±inf for a pure moment.
-        twist_pitches: (6,) twist pitch δ·θ / |θ|² [length]; ±inf for a pure translation.
-        translational: (6,) bool, the axis is force-dominated, |f| >= |m| / L (read as a
+        pitches: (6,) wrench pitch ``h = f·m / |f|²`` [length]; ±inf for a pure moment.
+        twist_pitches: (6,) twist pitch ``δ·θ / |θ|²`` [length]; ±inf for a pure translation.
+        translational: (6,) bool, the axis is force-dominated, ``|f| >= |m| / L`` (read as a
             wrench: its line is the force's line of action); otherwise it is moment-dominated
             (read as a twist: its line is the rotation axis).
         lines: the six axes as lines, relative to K's reference point (see :class:`Line`).
@@ -200,13 +203,13 @@ class Eigenscrews:
         """The i-th axis as a twist [δ; θ] (6,) about K's reference point, K's units."""
         a, b = self.vectors[:3, i], self.vectors[3:, i] / self.length_scale
         # A twist about `center` seen from the reference point r: δ_r = δ_c + θ × (r − c).
-        return np.concatenate([a - cross3(b, self.center), b])
+        return shift_twist(np.concatenate([a, b]), -self.center)
 
     def wrench(self, i: int) -> np.ndarray:
         """The i-th axis as a wrench [f; m] (6,) about K's reference point, K's units."""
         f, m = self.vectors[:3, i], self.vectors[3:, i] * self.length_scale
         # m_r = m_c + (c − r) × f.
-        return np.concatenate([f, m + cross3(self.center, f)])
+        return shift_wrench(np.concatenate([f, m]), self.center)
 
 
 def _symmetric_part(K: np.ndarray) -> tuple[np.ndarray, float]:
@@ -227,15 +230,9 @@ def _pitches(uu: np.ndarray, uv: np.ndarray, scale: float) -> np.ndarray:
     return h
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise cross product of (3, n) arrays (np.cross is ~20× slower at this size)."""
-    return np.array(
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
-    )
+def _cross_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a_j × b_j (3, n) of the columns of two (3, n) arrays, as [a_j]× b_j (``pin.skew``)."""
+    return np.array([pin.skew(u) @ v for u, v in zip(a.T, b.T, strict=True)]).T
 
 
 def _purest_basis(values: np.ndarray, vectors: np.ndarray, Kt: np.ndarray) -> np.ndarray:
@@ -295,7 +292,7 @@ def _decompose(
     sign = np.where(translational, 1.0, -1.0)
     norm2 = np.where(translational, ff, rr)
     directions = np.where(translational, f, r) / np.sqrt(norm2)
-    points = center[:, None] + _cross(f, r) * (L * sign / norm2)
+    points = center[:, None] + _cross_columns(f, r) * (L * sign / norm2)
     feet = points - np.einsum("ij,ij->j", points, directions) * directions
     directions = np.ascontiguousarray(directions.T)  # (6, 3): one row per line
     feet = np.ascontiguousarray(feet.T)
@@ -328,9 +325,9 @@ def eigenscrews(K: np.ndarray) -> Eigenscrews:
 
     Solves λ e = K_s e for the symmetric part K_s = (K + Kᵀ)/2 in K's own units about K's own
     reference point, normalises the eigenvectors and reads each as a wrench [f; m] with pitch
-    h = f·m / |f|² (DESIGN.md). Axes are ordered translational first (force part |f|² >= ½ of
-    the unit eigenvector), stiffest first, then rotational, stiffest first — the order of the
-    paper's Eqs. 16–17.
+    ``h = f·m / |f|²`` (DESIGN.md). Axes are ordered translational first (force part
+    ``|f|² >= ½`` of the unit eigenvector), stiffest first, then rotational, stiffest first —
+    the order of the paper's Eqs. 16–17.
 
     **Asymmetric K.** Under preload the Cartesian stiffness is asymmetric and eig(K) may return
     complex pairs, which have no screw meaning. Only the symmetric part is decomposed:
@@ -395,7 +392,7 @@ def _centre(Ks: np.ndarray, K: np.ndarray, wrench: np.ndarray | None) -> np.ndar
     A2 = A @ A
     G = np.trace(A2) * np.eye(3) - A2
     C = A @ Ks[:3, 3:]
-    g = np.array([C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]])
+    g = 2.0 * pin.unSkew(C)  # vee(C − Cᵀ)
     w, U = np.linalg.eigh(G)
     keep = w > 1e-12 * max(float(w[-1]), 1e-300)
     inv = np.zeros(3)
@@ -441,7 +438,7 @@ def invariant_eigenscrews(
 
     **Why it is invariant.** c is a geometric point defined by K alone: moving K's reference
     point by r changes the coupling by −A [r]× and the minimiser by r, so K_c is the same (exactly
-    with ``wrench``; without it, up to the preload term ``shift_stiffness`` adds, |f| |r|).
+    with ``wrench``; without it, up to the preload term ``shift_stiffness`` adds, ``|f| |r|``).
     Rotating K's axes rotates c, the eigenvectors and lines, and leaves the eigenvalues. In another
     length unit (mm) pass L in that unit too (50 mm): K̃ is then K̃_SI divided by 1000, with the
     same eigenvectors. The paper's α = sqrt(k_θ/k_x) (Eq. 8) gives the unit invariance as well but
@@ -524,9 +521,9 @@ class AxisThresholds:
             shipped problems (the membrane's normal, 365 / 1100 = 0.33) and the stiffest one that
             must count as rigid (the flexure's shear, 2000 / 4000 = 0.5).
         gamma_x: a force-dominated axis is a **translation** when its wrench pitch
-            |f·m| / |f|² <= γ_x L (the paper's "translational, h ≈ 0"), else a screw.
+            ``|f·m| / |f|² <= γ_x L`` (the paper's "translational, h ≈ 0"), else a screw.
         gamma_theta: a moment-dominated axis is a **rotation** when its twist pitch
-            |δ·θ| / |θ|² <= γ_θ L (a rotation about a line, Table II's h < γ_θ), else a screw.
+            ``|δ·θ| / |θ|² <= γ_θ L`` (a rotation about a line, Table II's h < γ_θ), else a screw.
         length_scale: L [m], see :data:`DEFAULT_LENGTH_SCALE`.
         free_stiffness: absolute floor [N/m]: axes (and a whole K) below it are free whatever
             the ratios — relative thresholds alone cannot tell "nothing" from "uniform".
@@ -596,8 +593,8 @@ def classify_axes(
     Rows (compliance) from the stiffness ratio r (:func:`stiffness_ratios`): free if
     r <= γ_c or λ <= ``free_stiffness`` (negative λ, a destabilising load, is free too), rigid if
     r > γ_r, else spring. Columns (motion) from the reading of the axis: a force-dominated axis
-    is a translation when its wrench pitch is small (|h| <= γ_x L); a moment-dominated axis is a
-    rotation when its twist pitch is small (|δ·θ|/|θ|² <= γ_θ L) — this second test, not the
+    is a translation when its wrench pitch is small (``|h| <= γ_x L``); a moment-dominated axis is a
+    rotation when its twist pitch is small (``|δ·θ|/|θ|² <= γ_θ L``) — this second test, not the
     wrench pitch, is what recognises a rotation about a line away from the reference point, whose
     wrench reading is a force far away with h = 0. Everything else is a screw.
 

@@ -16,7 +16,7 @@ import pinocchio as pin
 from .config import ControllerConfig
 from .exceptions import InvalidArgumentError
 from .exploration import Excitation, adaptive_scale, make_excitation
-from .spatial import stiffness_alpha, weighted_wrench_norm
+from .spatial import stiffness_alpha, symmetric_psd_part, weighted_wrench_norm
 
 #: Time constant [s] of the running fit ρ of the RLS estimate (change detection).
 FIT_TIME_CONSTANT = 0.05
@@ -477,9 +477,7 @@ class RecursiveLeastSquares(StiffnessEstimator):
         if self._projection == "symmetric":
             K = 0.5 * (K + K.T)
         elif self._projection == "psd":
-            sym = 0.5 * (K + K.T)
-            values, vectors = np.linalg.eigh(sym)
-            K = (vectors * np.clip(values, 0.0, None)) @ vectors.T
+            K = symmetric_psd_part(K)
         self._K = K
 
     def _detect_change(self, increment: np.ndarray, residual: np.ndarray) -> bool:

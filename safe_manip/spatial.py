@@ -10,6 +10,11 @@ function says otherwise:
 - stiffness K (6, 6): δw = −K δξ, positive for a restoring environment.
 
 A pose moves by a small motion δξ as p ← p + δp, R ← exp(δθ) R (rotation applied in world axes).
+
+Screw moves and rotations are Pinocchio's own (``pin.Motion`` / ``pin.Force`` acted on by an
+``SE3``, its action matrices, ``pin.skew``): a twist is a ``pin.Motion`` [v; ω] and a wrench a
+``pin.Force`` [f; m], both in Plücker order as here. A change of reference point is the pure
+translation ``SE3(I, a − b)``, a change of axes the pure rotation ``SE3(R, 0)``.
 """
 
 from __future__ import annotations
@@ -24,15 +29,33 @@ DELTA = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), np.zeros((3, 3))]])
 DELTA.setflags(write=False)
 
 
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b (3,) of two 3-vectors, in floats, as ``np.cross`` computes it, bit for bit.
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
 
-    ``np.cross`` costs ~15 µs per call on 3-vectors (numpy 2); this ~1 µs, and it sits on the
-    screw shifts of the environment and of the eigenscrew decomposition.
+
+def _translation(offset: np.ndarray) -> pin.SE3:
+    """SE3(I, a − b) for ``offset`` = a − b: frame "a" seen from frame "b", same axes.
+
+    It carries wrenches about a to b (``act``) and twists about b to a (``actInv``).
     """
-    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return pin.SE3(_EYE3, np.asarray(offset, dtype=float))
+
+
+def _rotation(rotation: np.ndarray) -> pin.SE3:
+    """SE3(R, 0): new axes from old for the rotation ``rotation`` (old → new), same point."""
+    return pin.SE3(np.asarray(rotation, dtype=float), _ZERO3)
+
+
+def _transport(K: np.ndarray, frame: pin.SE3) -> np.ndarray:
+    """Stiffness in new coordinates: K' = X* K X⁻¹ (6, 6) for ``frame`` = SE3 new ← old.
+
+    Wrenches move with the dual action X* (``toDualActionMatrix``), twists with the action X,
+    so δw' = X* δw = −X* K X⁻¹ δξ'. Only the congruence: a preload's geometric term is the
+    caller's (see :func:`shift_stiffness`).
+    """
+    return frame.toDualActionMatrix() @ np.asarray(K, dtype=float) @ frame.toActionMatrixInverse()
 
 
 def apply_twist(pose: pin.SE3, twist: np.ndarray, dt: float = 1.0) -> pin.SE3:
@@ -94,6 +117,8 @@ def wrench_weights(alpha: float) -> np.ndarray:
 def shift_wrench(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Move a wrench's reference point: w about point a → w about point b.
 
+    ``SE3(I, a − b).act(pin.Force(w))``.
+
     Args:
         wrench: [f; m] about point a (6,) [N, N·m].
         offset: a − b, from the new reference point b to the old one a (3,) [m].
@@ -101,12 +126,13 @@ def shift_wrench(wrench: np.ndarray, offset: np.ndarray) -> np.ndarray:
     Returns:
         [f; m + (a − b) × f] (6,).
     """
-    w = np.asarray(wrench, dtype=float)
-    return np.concatenate([w[:3], w[3:] + cross3(offset, w[:3])])
+    return _translation(offset).act(pin.Force(np.asarray(wrench, dtype=float))).vector
 
 
 def shift_twist(twist: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Move a twist's reference point on the same rigid body: ξ about b → ξ about a.
+
+    ``SE3(I, a − b).actInv(pin.Motion(ξ))``.
 
     Args:
         twist: [v_b; ω] (6,).
@@ -115,15 +141,15 @@ def shift_twist(twist: np.ndarray, offset: np.ndarray) -> np.ndarray:
     Returns:
         [v_b + ω × (a − b); ω] (6,).
     """
-    t = np.asarray(twist, dtype=float)
-    return np.concatenate([t[:3] + cross3(t[3:], offset), t[3:]])
+    return _translation(offset).actInv(pin.Motion(np.asarray(twist, dtype=float))).vector
 
 
 def twist_shift_matrix(offset: np.ndarray) -> np.ndarray:
-    """X (6, 6) with ξ_a = X ξ_b for ``offset`` = a − b; wrenches move as w_b = Xᵀ w_a."""
-    X = np.eye(6)
-    X[:3, 3:] = -pin.skew(np.asarray(offset, dtype=float))
-    return X
+    """X (6, 6) with ξ_a = X ξ_b for ``offset`` = a − b; wrenches move as w_b = Xᵀ w_a.
+
+    ``SE3(I, a − b).toActionMatrixInverse()`` = [[I, −[a − b]×], [0, I]].
+    """
+    return _translation(offset).toActionMatrixInverse()
 
 
 def shift_stiffness(
@@ -135,7 +161,8 @@ def shift_stiffness(
 
         K_b = X^T K_a X - \\begin{bmatrix} 0 & 0 \\\\ 0 & [f]_\\times [a-b]_\\times \\end{bmatrix}
 
-    The second term is the geometric stiffness of the preload: the lever arm a − b rotates with
+    with X = :func:`twist_shift_matrix` (Xᵀ is the dual action matrix of SE3(I, a − b)). The
+    second term is the geometric stiffness of the preload: the lever arm a − b rotates with
     the body, so a force f already acting at a changes its moment about b. Without ``wrench``
     (an unloaded body) only the congruence is applied.
 
@@ -147,23 +174,38 @@ def shift_stiffness(
     Returns:
         Stiffness about point b (6, 6).
     """
-    X = twist_shift_matrix(offset)
-    K_b = X.T @ np.asarray(K, dtype=float) @ X
+    o = np.asarray(offset, dtype=float)
+    K_b = _transport(K, _translation(o))
     if wrench is not None:
         f = np.asarray(wrench, dtype=float)[:3]
-        K_b[3:, 3:] -= pin.skew(f) @ pin.skew(np.asarray(offset, dtype=float))
+        rotational = K_b[3:, 3:]  # a view: subtract in place
+        rotational -= pin.skew(f) @ pin.skew(o)
     return K_b
 
 
 def rotate_stiffness(K: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """Change the axes of a stiffness: K' = B K Bᵀ with B = diag(R, R); R maps old to new axes."""
-    B = np.zeros((6, 6))
-    B[:3, :3] = rotation
-    B[3:, 3:] = rotation
-    return B @ np.asarray(K, dtype=float) @ B.T
+    """Change the axes of a stiffness: K' = B K Bᵀ with B = diag(R, R); R maps old to new axes.
+
+    B and Bᵀ are the action matrices of SE3(R, 0) (dual and inverse).
+    """
+    return _transport(K, _rotation(rotation))
 
 
 def rotate_screw(vector: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """Change the axes of a twist or wrench (6,) by the rotation ``rotation`` (old → new)."""
-    v = np.asarray(vector, dtype=float)
-    return np.concatenate([rotation @ v[:3], rotation @ v[3:]])
+    """Change the axes of a twist or wrench (6,) by the rotation ``rotation`` (old → new).
+
+    ``SE3(R, 0).act``: [R v; R ω]. Without a translation a motion and a force move alike.
+    """
+    return _rotation(rotation).act(pin.Motion(np.asarray(vector, dtype=float))).vector
+
+
+def symmetric_psd_part(K: np.ndarray) -> np.ndarray:
+    """K_s: the symmetric part of K with negative eigenvalues clipped to zero (6, 6).
+
+    The nearest symmetric positive-semidefinite matrix to K in the Frobenius norm: symmetrise,
+    then clip the eigenvalues at 0. The one implementation of this projection (the QP's energy
+    term, the RLS estimator's ``"psd"`` projection).
+    """
+    sym = 0.5 * (K + K.T)
+    values, vectors = np.linalg.eigh(sym)
+    return (vectors * np.maximum(values, 0.0)) @ vectors.T  # = np.clip(values, 0, None)

@@ -13,6 +13,7 @@ from safe_manip.eigenscrew import (
     AxisClass,
     AxisThresholds,
     Line,
+    _cross_columns,
     axis_angle,
     centre_of_stiffness,
     classify_axes,
@@ -389,3 +390,163 @@ def test_screw_class():
     classes = classify_axes(s)
     i = int(np.argmax(s.values))
     assert classes[i] == AxisClass("rigid", "screw")
+
+
+# ------------------------------------------------------------------------------------------
+# Pinocchio screw operations against verbatim copies of the hand-written ones they replaced
+# ------------------------------------------------------------------------------------------
+
+
+def _old_cross3(a, b):
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _old_cross(a, b):
+    return np.array(
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    )
+
+
+def _old_shift_wrench(wrench, offset):
+    w = np.asarray(wrench, dtype=float)
+    return np.concatenate([w[:3], w[3:] + _old_cross3(offset, w[:3])])
+
+
+def _old_shift_stiffness(K, offset, wrench=None):
+    X = np.eye(6)
+    X[:3, 3:] = -pin.skew(np.asarray(offset, dtype=float))
+    K_b = X.T @ np.asarray(K, dtype=float) @ X
+    if wrench is not None:
+        f = np.asarray(wrench, dtype=float)[:3]
+        K_b[3:, 3:] -= pin.skew(f) @ pin.skew(np.asarray(offset, dtype=float))
+    return K_b
+
+
+def _old_moment(line):
+    return _old_cross3(line.point, line.direction)
+
+
+def _old_plucker(line):
+    return np.concatenate([line.direction, _old_moment(line)])
+
+
+def _old_line_distance(a, b, parallel_tol=1e-9):
+    cross = _old_cross3(a.direction, b.direction)
+    s = float(np.linalg.norm(cross))
+    if s <= parallel_tol:
+        return float(np.linalg.norm(_old_cross3(a.direction, b.point - a.point)))
+    return abs(float(a.direction @ _old_moment(b) + b.direction @ _old_moment(a))) / s
+
+
+def _old_twist(screws, i):
+    a, b = screws.vectors[:3, i], screws.vectors[3:, i] / screws.length_scale
+    return np.concatenate([a - _old_cross3(b, screws.center), b])
+
+
+def _old_wrench(screws, i):
+    f, m = screws.vectors[:3, i], screws.vectors[3:, i] * screws.length_scale
+    return np.concatenate([f, m + _old_cross3(screws.center, f)])
+
+
+def _old_sym3(M):
+    return 0.5 * (M + M.T)
+
+
+def _old_centre(Ks, K, wrench):
+    A = Ks[:3, :3]
+    A2 = A @ A
+    G = np.trace(A2) * np.eye(3) - A2
+    C = A @ Ks[:3, 3:]
+    g = np.array([C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]])
+    w, U = np.linalg.eigh(G)
+    keep = w > 1e-12 * max(float(w[-1]), 1e-300)
+    inv = np.zeros(3)
+    inv[keep] = 1.0 / w[keep]
+    c = -(U @ (inv * (U.T @ g)))
+    if keep.all():
+        return c
+    N = U[:, ~keep]
+    K0 = _old_shift_stiffness(K, -c, wrench)
+    w0 = None if wrench is None else _old_shift_wrench(wrench, -c)
+    D0 = _old_sym3(K0[3:, 3:])
+    E = np.stack(
+        [(_old_sym3(_old_shift_stiffness(K0, -u, w0)[3:, 3:]) - D0).ravel() for u in N.T], axis=1
+    )
+    t = np.linalg.lstsq(E, -D0.ravel(), rcond=1e-10)[0]
+    return np.asarray(c + N @ t, dtype=float)
+
+
+def _old_line_feet(screws):
+    """The lines' points as the old ``_decompose`` computed them, from the public fields."""
+    L = screws.length_scale
+    f, r = screws.vectors[:3], screws.vectors[3:]
+    ff = np.einsum("ij,ij->j", f, f)
+    translational = screws.translational
+    sign = np.where(translational, 1.0, -1.0)
+    norm2 = np.where(translational, ff, 1.0 - ff)
+    directions = np.where(translational, f, r) / np.sqrt(norm2)
+    points = screws.center[:, None] + _old_cross(f, r) * (L * sign / norm2)
+    return (points - np.einsum("ij,ij->j", points, directions) * directions).T
+
+
+def _stiffness_samples(n=60, seed=20261216):
+    """(K, wrench) of random spring environments at random poses, fixed seed; every fifth a
+    single untensioned spring (rank-1 translational block: the centre's second branch)."""
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        if i % 5 == 0:
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            K = _line_spring_k(rng.uniform(100.0, 5000.0), direction, rng.normal(size=3) * 0.1)
+            yield K, None
+            continue
+        env = _environment(rng, int(rng.integers(1, 4)), int(rng.integers(0, 2)))
+        w, K = env.wrench_and_stiffness(random_pose(rng, 0.02, 0.2))
+        yield K, w
+
+
+def test_lines_match_the_hand_written_cross_products():
+    rng = np.random.default_rng(20261217)
+    for _ in range(500):
+        scale = 10.0 ** rng.uniform(-3.0, 1.0)
+        a = Line(*_unit_and_point(rng, scale))
+        b = Line(*_unit_and_point(rng, scale))
+        np.testing.assert_array_equal(a.moment, _old_moment(a))
+        np.testing.assert_array_equal(a.plucker, _old_plucker(a))
+        assert line_distance(a, b) == pytest.approx(_old_line_distance(a, b), rel=1e-12, abs=0.0)
+        parallel = Line(a.direction, b.point)
+        assert line_distance(a, parallel) == pytest.approx(
+            _old_line_distance(a, parallel), rel=1e-12, abs=1e-12 * scale
+        )
+
+
+def _unit_and_point(rng, scale):
+    d = rng.normal(size=3)
+    return d / np.linalg.norm(d), rng.normal(size=3) * scale
+
+
+def test_column_cross_matches_the_hand_written_one():
+    rng = np.random.default_rng(20261218)
+    for _ in range(300):
+        a = rng.normal(size=(3, 6)) * 10.0 ** rng.uniform(-3.0, 3.0)
+        b = rng.normal(size=(3, 6)) * 10.0 ** rng.uniform(-3.0, 3.0)
+        old = _old_cross(a, b)
+        # [a]× b through numpy's matmul: rounded once less or in another order (<= 1 ulp of |a||b|).
+        bound = 1e-15 * np.linalg.norm(a, axis=0) * np.linalg.norm(b, axis=0)
+        assert np.all(np.abs(_cross_columns(a, b) - old) <= bound)
+
+
+def test_eigenscrew_screws_match_the_hand_written_shifts():
+    for K, w in _stiffness_samples():
+        np.testing.assert_array_equal(centre_of_stiffness(K, w), _old_centre(0.5 * (K + K.T), K, w))
+        for screws in (eigenscrews(K), invariant_eigenscrews(K, w)):
+            for i in range(6):
+                np.testing.assert_array_equal(screws.twist(i), _old_twist(screws, i))
+                np.testing.assert_array_equal(screws.wrench(i), _old_wrench(screws, i))
+            np.testing.assert_allclose(screws.points, _old_line_feet(screws), rtol=0.0, atol=1e-12)

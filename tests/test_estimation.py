@@ -17,7 +17,7 @@ from safe_manip.estimation import (
     small_motion,
 )
 from safe_manip.exploration import EXCITATIONS, adaptive_scale, make_excitation
-from safe_manip.spatial import apply_twist, stiffness_alpha
+from safe_manip.spatial import apply_twist, stiffness_alpha, symmetric_psd_part
 
 CONFIG = sm.ControllerConfig()
 K_TRUE = np.array(
@@ -352,3 +352,21 @@ def test_estimate_reidentified_within_1_s_of_each_region_change():
         assert errors[crossing : crossing + 1000].min() <= 0.10
     # exactly two explorations: one per change, no false alarm
     assert np.count_nonzero(np.diff(exploring.astype(int)) == 1) == 2
+
+
+def _old_psd_projection(K: np.ndarray) -> np.ndarray:
+    """The RLS "psd" projection as estimation.py wrote it before using spatial's."""
+    sym = 0.5 * (K + K.T)
+    values, vectors = np.linalg.eigh(sym)
+    return (vectors * np.clip(values, 0.0, None)) @ vectors.T
+
+
+def test_psd_projection_is_bitwise_the_hand_written_one():
+    rng = np.random.default_rng(20261220)
+    for _ in range(300):
+        K = rng.normal(size=(6, 6)) * 10.0 ** rng.uniform(-3.0, 4.0)
+        np.testing.assert_array_equal(symmetric_psd_part(K), _old_psd_projection(K))
+    estimator = RecursiveLeastSquares(CONFIG, projection="psd")
+    _drive(estimator, 1000)
+    raw = estimator._theta.T * estimator._scale  # the unprojected estimate of the last update
+    np.testing.assert_array_equal(estimator.stiffness, _old_psd_projection(raw))

@@ -9,7 +9,9 @@ pose in that frame, and report, about the gripper point and in task-frame axes:
 - the stored elastic energy [J] and a scalar force magnitude [N].
 
 Each element computes its force and stiffness at its own attachment point, where they are
-simplest, and :func:`safe_manip.spatial.shift_stiffness` carries them to the gripper point.
+simplest, and :func:`safe_manip.spatial.shift_wrench` and
+:func:`~safe_manip.spatial.shift_stiffness` (Pinocchio's screw shift) carry them to the gripper
+point.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import pinocchio as pin
 
 from .._validation import as_positive, as_se3, as_unit_vector, as_vector
 from ..exceptions import InvalidArgumentError
-from ..spatial import shift_stiffness, shift_wrench
+from ..spatial import rotate_screw, rotate_stiffness, shift_stiffness, shift_wrench
 
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
@@ -51,13 +53,14 @@ class Element(abc.ABC):
 
 
 def _at_gripper(
-    pose: pin.SE3,
-    attachment_in_world: np.ndarray,
+    offset: np.ndarray,
     wrench_at_attachment: np.ndarray,
     stiffness_at_attachment: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Carry a wrench and stiffness from the attachment point to the gripper point."""
-    offset = attachment_in_world - pose.translation  # attachment − gripper, world axes
+    """Carry a wrench and stiffness from the attachment point to the gripper point.
+
+    ``offset`` is attachment − gripper (3,) [m], world axes.
+    """
     wrench = shift_wrench(wrench_at_attachment, offset)
     stiffness = shift_stiffness(stiffness_at_attachment, offset, wrench_at_attachment)
     return wrench, stiffness
@@ -101,39 +104,18 @@ class LineSpring(Element):
         return line_spring_states([self], pose)[0]
 
 
-def _skew_rows(v: np.ndarray) -> np.ndarray:
-    """[v_i]× (n, 3, 3) of every row v_i of ``v`` (n, 3), exactly (one product with ±1 and 0)."""
-    return (v @ _SKEW_BASIS).reshape(-1, 3, 3)
+class _AtAttachments(NamedTuple):
+    """Line springs at their attachment points, one row per spring (world axes)."""
+
+    offset: np.ndarray  # (n, 3) attachment − gripper [m]
+    wrench: np.ndarray  # (n, 6) the pure force [f; 0] at the attachment point [N]
+    stiffness: np.ndarray  # (n, 6, 6) [[K_d, 0], [0, 0]], δf = −K_d δx
+    energy: np.ndarray  # (n,) [J]
+    force: np.ndarray  # (n,) |f| [N]
 
 
-#: Row i is [e_i]× raveled: [v]×.ravel() = v @ _SKEW_BASIS.
-_SKEW_BASIS = np.array([pin.skew(e).ravel() for e in np.eye(3)])
-_SKEW_BASIS.setflags(write=False)
-
-
-def line_spring_states(springs: Sequence[LineSpring], pose: pin.SE3) -> list[ElementState]:
-    """:meth:`LineSpring.state` of several springs at once, vectorised over the springs.
-
-    Every spring is a pure force at its attachment point x; carried to the gripper point p
-    (what :func:`_at_gripper` does for a general element) the stiffness has a closed form. With
-    S = [x − p]× and K_d = ∂f/∂d the attachment's 3 × 3 stiffness, the congruence with
-    X = [[I, −S], [0, I]] and the preload term −[f]× S of
-    :func:`~safe_manip.spatial.shift_stiffness` give
-
-    .. math::
-
-        K = \\begin{bmatrix} K_d & -K_d S \\\\ S K_d & -S K_d S - [f]_\\times S \\end{bmatrix}.
-
-    The springs' parameters are read on every call, so an element changed after the
-    environment was built is still evaluated as it now is.
-
-    Args:
-        springs: the springs (n >= 1).
-        pose: object (gripper) pose in the task frame.
-
-    Returns:
-        One :class:`ElementState` per spring, in order.
-    """
+def _line_springs_at_attachments(springs: Sequence[LineSpring], pose: pin.SE3) -> _AtAttachments:
+    """Force, stiffness and energy of each spring at its attachment point, vectorised."""
     n = len(springs)
     anchors = np.array([spring.anchor for spring in springs])  # (n, 3) [m], task frame
     attachments = np.array([spring.attachment for spring in springs])  # (n, 3), object frame
@@ -156,20 +138,49 @@ def line_spring_states(springs: Sequence[LineSpring], pose: pin.SE3) -> list[Ele
     # ∂f/∂d: axial stiffness plus the transverse stiffness of the tension (geometric term).
     uu = u[:, :, None] * u[:, None, :]
     K_d = k[:, None, None] * (uu + ratio[:, None, None] * (_EYE3 - uu))  # δf = −K_d δx
-    offset = x - p  # attachment − gripper, world axes
-    S = _skew_rows(offset)
-    SK = S @ K_d
-    K = np.empty((n, 6, 6))
-    K[:, :3, :3] = K_d
-    K[:, :3, 3:] = -(K_d @ S)
-    K[:, 3:, :3] = SK
-    K[:, 3:, 3:] = -(SK @ S) - _skew_rows(force) @ S
-    wrench = np.concatenate([force, (S @ force[:, :, None])[:, :, 0]], axis=1)  # m = o × f
-    energy = 0.5 * k * (length - rest) ** 2
-    magnitude = np.sqrt(np.einsum("ij,ij->i", force, force))
+    wrench = np.zeros((n, 6))
+    wrench[:, :3] = force
+    stiffness = np.zeros((n, 6, 6))
+    stiffness[:, :3, :3] = K_d
+    return _AtAttachments(
+        offset=x - p,
+        wrench=wrench,
+        stiffness=stiffness,
+        energy=0.5 * k * (length - rest) ** 2,
+        force=np.sqrt(np.einsum("ij,ij->i", force, force)),
+    )
+
+
+def line_spring_states(springs: Sequence[LineSpring], pose: pin.SE3) -> list[ElementState]:
+    """:meth:`LineSpring.state` of several springs at once.
+
+    The springs' physics at their attachment points (force, 3 × 3 stiffness, energy) is
+    vectorised over the springs. Every spring is a pure force f at its attachment point x,
+    carried to the gripper point p one spring at a time by :func:`_at_gripper` (the screw
+    shift of :mod:`safe_manip.spatial`, as for every element). With S = [x − p]× and
+    K_d = ∂f/∂d, the congruence with X = [[I, −S], [0, I]] and the preload term −[f]× S of
+    :func:`~safe_manip.spatial.shift_stiffness` give
+
+    .. math::
+
+        K = \\begin{bmatrix} K_d & -K_d S \\\\ S K_d & -S K_d S - [f]_\\times S \\end{bmatrix}.
+
+    The springs' parameters are read on every call, so an element changed after the
+    environment was built is still evaluated as it now is.
+
+    Args:
+        springs: the springs (n >= 1).
+        pose: object (gripper) pose in the task frame.
+
+    Returns:
+        One :class:`ElementState` per spring, in order.
+    """
+    a = _line_springs_at_attachments(springs, pose)
     return [
-        ElementState(w, K_i, e, f)
-        for w, K_i, e, f in zip(wrench, K, energy.tolist(), magnitude.tolist(), strict=True)
+        ElementState(*_at_gripper(o, w, K), e, f)
+        for o, w, K, e, f in zip(
+            a.offset, a.wrench, a.stiffness, a.energy.tolist(), a.force.tolist(), strict=True
+        )
     ]
 
 
@@ -188,7 +199,7 @@ class Bushing(Element):
     constraint. Energy: ½ e_pᵀ K_t e_p + ½ e_rᵀ K_r e_r with e_p the attachment origin's
     displacement in anchor axes and e_r = vee(R − Rᵀ)/2 = sin θ · n for the relative rotation R
     = exp(θ n). e_r equals the rotation vector to second order, so at rest the stiffness is
-    exactly diag(K_t, K_r); it is a smooth elastic potential for |θ| < 90°, which covers the
+    exactly diag(K_t, K_r); it is a smooth elastic potential for ``|θ| < 90°``, which covers the
     small deflections a flexure is meant for.
     """
 
@@ -213,22 +224,23 @@ class Bushing(Element):
         x = pose.translation + lever
         e_p = Ra.T @ (x - self.anchor.translation)
         R_rel = Ra.T @ pose.rotation @ self.attachment.rotation
-        skew_part = 0.5 * (R_rel - R_rel.T)
-        e_r = np.array([skew_part[2, 1], skew_part[0, 2], skew_part[1, 0]])
+        e_r = pin.unSkew(R_rel)  # vee(R − Rᵀ) / 2
         Kt = np.diag(self.k_translation)
         Kr = np.diag(self.k_rotation)
         # de_r = M φ for a rotation φ applied on the left in anchor axes.
         M = 0.5 * (np.trace(R_rel) * np.eye(3) - R_rel)
         torque_r = Kr @ e_r
-        force = -Ra @ Kt @ e_p
-        moment = -Ra @ M.T @ torque_r
-        K_rot = M.T @ Kr @ M - np.outer(torque_r, e_r) - 0.5 * R_rel.T @ pin.skew(torque_r)
-        K_att = np.zeros((6, 6))
-        K_att[:3, :3] = Ra @ Kt @ Ra.T
-        K_att[3:, 3:] = Ra @ K_rot @ Ra.T
-        wrench, K = _at_gripper(pose, x, np.concatenate([force, moment]), K_att)
+        # Wrench and stiffness about the attachment point in anchor axes, then in task axes.
+        wrench_anchor = -np.concatenate([Kt @ e_p, M.T @ torque_r])
+        K_anchor = np.zeros((6, 6))
+        K_anchor[:3, :3] = Kt
+        K_anchor[3:, 3:] = (
+            M.T @ Kr @ M - np.outer(torque_r, e_r) - 0.5 * R_rel.T @ pin.skew(torque_r)
+        )
+        w_att = rotate_screw(wrench_anchor, Ra)
+        wrench, K = _at_gripper(x - pose.translation, w_att, rotate_stiffness(K_anchor, Ra))
         energy = 0.5 * float(e_p @ Kt @ e_p + e_r @ Kr @ e_r)
-        return ElementState(wrench, K, energy, float(np.linalg.norm(force)))
+        return ElementState(wrench, K, energy, float(np.linalg.norm(w_att[:3])))
 
 
 class Membrane(Element):
@@ -305,13 +317,20 @@ class Membrane(Element):
         self._flat_energy = n_springs * 0.5 * k * (self.radius - rest) ** 2
 
     def state(self, pose: pin.SE3) -> ElementState:
-        wrench = np.zeros(6)
-        K = np.zeros((6, 6))
+        a = _line_springs_at_attachments(self.springs, pose)
         energy = -self._flat_energy
-        for s in line_spring_states(self.springs, pose):
-            wrench += s.wrench
-            K += s.stiffness
-            energy += s.energy
+        for e in a.energy.tolist():
+            energy += e
+        if np.all(a.offset == a.offset[0]):
+            # The ring meets at the contact point: add the springs there, carry the sum once.
+            wrench, K = _at_gripper(a.offset[0], a.wrench.sum(axis=0), a.stiffness.sum(axis=0))
+        else:  # a spring was moved off the contact point after construction
+            wrench = np.zeros(6)
+            K = np.zeros((6, 6))
+            for o, w_i, K_i in zip(a.offset, a.wrench, a.stiffness, strict=True):
+                w_g, K_g = _at_gripper(o, w_i, K_i)
+                wrench += w_g
+                K += K_g
         return ElementState(wrench, K, energy, float(np.linalg.norm(wrench[:3])))
 
 
