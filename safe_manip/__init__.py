@@ -5,6 +5,7 @@ Manipulation in Flexible Unknown Environments", on a Pinocchio PUMA 560 with a p
 solved by OSQP through qpsolvers.
 """
 
+from .arm import Arm
 from .atlas import Region, StiffnessAtlas
 from .campaign import CampaignFileError, CampaignReport, run_campaign
 from .config import ControllerConfig, SensorConfig
@@ -60,6 +61,7 @@ __all__ = [
     "CONSTRAINT_KINDS",
     "DEFAULT_LIBRARY",
     "PRBS",
+    "Arm",
     "AxisClass",
     "AxisProbe",
     "AxisThresholds",

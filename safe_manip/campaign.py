@@ -37,8 +37,7 @@ import json
 import os
 import tempfile
 import time
-import traceback
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -52,12 +51,18 @@ from .config import ControllerConfig, SensorConfig
 from .environment import Bushing, Element, LineSpring, Membrane, SpringEnvironment
 from .estimation import ProbeEstimator, StiffnessEstimator, make_estimator
 from .exceptions import InvalidArgumentError, SafeManipError
-from .manipulator import SafeManipulator, Status
-from .planning.solvers import SolveOutcome, SolveStatus
+from .loop import ClosedLoop, TickRecord
+from .manipulator import Status
+from .planning.solvers import (
+    OsqpWorkspace,
+    SolveOutcome,
+    SolveStatus,
+    TickSolver,
+    make_tick_solver,
+)
 from .problems import Problem
 from .robot import Puma560
-from .sensing import ForceSensor
-from .spatial import rotate_screw, rotate_stiffness, stiffness_alpha, weighted_wrench_norm
+from .spatial import rotate_stiffness, stiffness_alpha, weighted_wrench_norm
 
 __all__ = [
     "FAULTS",
@@ -368,34 +373,159 @@ class TrialOutcome:
         return self.n_violations == 0
 
 
-def _inject_solver_faults(
-    manip: SafeManipulator, plan: FaultPlan, rng: np.random.Generator
-) -> Callable[[], None]:
-    """Patch the controller's OSQP workspace; return the per-tick draw of failures."""
-    workspace = manip._workspace
-    failing = {"now": False}
-    if workspace is None:
-        return lambda: None
-    if plan.solver_max_iter is not None:
-        workspace.settings["max_iter"] = int(plan.solver_max_iter)
-    if plan.solver_failure_probability <= 0.0:
-        return lambda: None
-    original = workspace._solve
+class FailingSolver:
+    """A tick solver that fails on the ticks :meth:`before_tick` draws (probability p).
 
-    def solve(tick: Any) -> SolveOutcome:
-        if failing["now"]:
+    A :class:`~safe_manip.planning.solvers.TickSolver` wrapper and a loop disturbance in one:
+    the draw is made once per tick, whether or not the tick solves a QP.
+    """
+
+    def __init__(self, inner: TickSolver, probability: float, rng: np.random.Generator) -> None:
+        self.inner = inner
+        self.probability = probability
+        self.rng = rng
+        self.failing = False
+
+    def solve(self, tick: Any) -> SolveOutcome:
+        if self.failing:
             zero = np.zeros(6)
             return SolveOutcome(
                 zero, tick.required_slack(zero), SolveStatus.FAILED, 0.0, False, "injected"
             )
-        return original(tick)
+        return self.inner.solve(tick)
 
-    setattr(workspace, "_solve", solve)  # noqa: B010 - an instance patch, on purpose
+    def before_tick(self, loop: ClosedLoop, k: int) -> None:
+        self.failing = bool(self.rng.random() < self.probability)
 
-    def draw() -> None:
-        failing["now"] = bool(rng.random() < plan.solver_failure_probability)
+    def measure(self, loop: ClosedLoop, k: int, reading: np.ndarray) -> np.ndarray:
+        return reading
 
-    return draw
+
+@dataclass
+class _BiasDrift:
+    """A force-channel bias growing at ``rate`` [N/s] (torques at rate × 0.05 m)."""
+
+    rate: float
+    dt: float
+
+    def before_tick(self, loop: ClosedLoop, k: int) -> None:
+        pass
+
+    def measure(self, loop: ClosedLoop, k: int, reading: np.ndarray) -> np.ndarray:
+        drift = self.rate * np.array([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])
+        return reading + drift * (k * self.dt)
+
+
+@dataclass
+class _AddElement:
+    """An element joins the environment at tick ``tick`` (made from the object's pose then)."""
+
+    tick: int
+    factory: ElementFactory
+
+    def before_tick(self, loop: ClosedLoop, k: int) -> None:
+        if k == self.tick:
+            pose_now = loop.task_frame.actInv(loop.robot.fk(loop.q))
+            env = loop.environment
+            loop.environment = SpringEnvironment([*env.elements, self.factory(pose_now)])
+
+    def measure(self, loop: ClosedLoop, k: int, reading: np.ndarray) -> np.ndarray:
+        return reading
+
+
+class SafetyChecker:
+    """Observer of a :class:`~safe_manip.loop.ClosedLoop` that grades every tick against the
+    *true* wrench in the limit's fixed metric (module docstring) and collects the outcome."""
+
+    def __init__(self, loop: ClosedLoop) -> None:
+        n = loop.n_ticks
+        self.status = np.empty(n, dtype=object)
+        self.wrench_ratio = np.zeros(n)
+        self.force_ratio = np.zeros(n)
+        self.ratio_true_alpha = np.zeros(n)
+        self.position_error = np.zeros(n)
+        self.q = np.zeros((n, loop.robot.n_joints))
+        self.violations: list[dict[str, Any]] = []
+        self.counts: Counter[str] = Counter()
+        self.exception = ""
+        self.ticks = 0
+        self.started = time.perf_counter()
+
+    def _violate(self, kind: str, k: int, dt: float, value: float, state: str) -> None:
+        self.counts[kind] += 1
+        if self.counts[kind] <= _MAX_RECORDED_VIOLATIONS:
+            self.violations.append(
+                {
+                    "kind": kind,
+                    "tick": k,
+                    "t": round(k * dt, 6),
+                    "value": float(value),
+                    "status": state,
+                }
+            )
+
+    def observe(self, loop: ClosedLoop, record: TickRecord) -> bool:
+        c = loop.config
+        k, q, w_true = record.k, record.q, record.wrench_true
+        self.ticks = k + 1
+        self.q[k] = q
+        robot = loop.robot
+        if k > 0 and not robot.within_limits(q, tol=1e-9):  # where the last command took it
+            excess = float(np.max(np.maximum(robot.q_lower - q, q - robot.q_upper)))
+            self._violate("joint_limit", k - 1, c.dt, excess, str(self.status[k - 1]))
+        result = record.result
+        if result is None:
+            self.exception = record.exception
+            self._violate("exception", k, c.dt, float("nan"), "")
+            self.status[k] = "exception"
+            return True
+        state = result.status.value
+        ratio = weighted_wrench_norm(w_true, c.limit_length) / c.w_max
+        f_ratio = float(np.linalg.norm(w_true[:3])) / c.w_max
+        self.status[k] = state
+        self.wrench_ratio[k] = ratio
+        self.force_ratio[k] = f_ratio
+        # α is axis-invariant: the true K in world axes gives the same α as in the task frame
+        self.ratio_true_alpha[k] = _ratio(w_true, record.stiffness_true, result.alpha)[0] / c.w_max
+        goal = loop.goal_world.translation
+        self.position_error[k] = float(np.linalg.norm(goal - record.pose_world.translation))
+        if not np.all(np.isfinite(w_true)):
+            self._violate("non_finite_wrench", k, c.dt, float("nan"), state)
+        if not ratio <= LIMIT_SLACK:  # also catches NaN
+            self._violate("wrench_limit", k, c.dt, ratio, state)
+        if not f_ratio <= LIMIT_SLACK:
+            self._violate("force_limit", k, c.dt, f_ratio, state)
+        if not (np.all(np.isfinite(result.qdot)) and np.all(np.isfinite(result.twist))):
+            self._violate("non_finite_command", k, c.dt, float("nan"), state)
+            return True
+        if result.status is Status.GOAL_REACHED and ratio > 1.0:
+            self._violate("goal_above_limit", k, c.dt, ratio, state)
+        return False
+
+    def outcome(self, stop_at_goal: bool) -> TrialOutcome:
+        """The run's :class:`TrialOutcome`."""
+        n = self.ticks
+        status = self.status[:n].astype(str)
+        reached = n > 0 and status[n - 1] == Status.GOAL_REACHED.value
+        return TrialOutcome(
+            ticks=n,
+            reached_goal=bool(reached),
+            max_wrench_ratio=float(np.max(self.wrench_ratio[:n])),
+            max_force_ratio=float(np.max(self.force_ratio[:n])),
+            max_wrench_ratio_true_alpha=float(np.max(self.ratio_true_alpha[:n])),
+            violations=self.violations,
+            violation_counts=dict(self.counts),
+            status_counts=dict(Counter(status.tolist())),
+            exception=self.exception,
+            final_position_error=float(self.position_error[n - 1]),
+            wall_time=time.perf_counter() - self.started,
+            status=status,
+            wrench_ratio=self.wrench_ratio[:n],
+            force_ratio=self.force_ratio[:n],
+            wrench_ratio_true_alpha=self.ratio_true_alpha[:n],
+            position_error=self.position_error[:n],
+            q=self.q[:n],
+        )
 
 
 def closed_loop(
@@ -407,12 +537,11 @@ def closed_loop(
     stop_at_goal: bool = True,
     latency: int | None = None,
 ) -> TrialOutcome:
-    """Run ``problem`` in closed loop, as :func:`~safe_manip.simulate`, checking every tick.
+    """Run ``problem`` in the closed loop (:class:`~safe_manip.loop.ClosedLoop`) with the
+    injected ``faults``, every tick graded by a :class:`SafetyChecker`.
 
-    Same loop semantics as ``simulate`` (quasi-static; task frame = FK(q₀); the sensor reads the
-    true wrench, the controller steps, the joints integrate q̇ for dt), plus the injected
-    ``faults``. Nothing raised by the controller escapes: an exception is recorded as a
-    violation of kind ``"exception"`` and ends the run.
+    Nothing raised by the controller escapes: an exception is recorded as a violation of kind
+    ``"exception"`` and ends the run.
 
     Args:
         problem: what to run.
@@ -428,119 +557,31 @@ def closed_loop(
     """
     plan = FaultPlan() if faults is None else faults
     config = problem.controller
-    robot = Puma560(tool=problem.tool)
-    task_frame = problem.task_frame(robot)
-    task_to_world = task_frame.rotation
-    goal_world = task_frame * problem.goal
-    manip = SafeManipulator(robot, goal_world, config, estimator=estimator)
-    sensor = ForceSensor(problem.sensor, seed=seed)
-    rng = np.random.default_rng(plan.seed)
-    draw_solver_failure = _inject_solver_faults(manip, plan, rng)
-    env = problem.environment
-    n_ticks = max(1, round(problem.duration / config.dt))
-    add_tick = None if plan.add_element_at is None else round(plan.add_element_at / config.dt)
-    drift = plan.bias_drift * np.array([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])
-    w_max = config.w_max
-
-    status = np.empty(n_ticks, dtype=object)
-    wrench_ratio = np.zeros(n_ticks)
-    force_ratio = np.zeros(n_ticks)
-    ratio_true_alpha = np.zeros(n_ticks)
-    position_error = np.zeros(n_ticks)
-    qs = np.zeros((n_ticks, 6))
-    violations: list[dict[str, Any]] = []
-    counts: Counter[str] = Counter()
-    exception = ""
-    reached = False
-    q = np.array(problem.q0, dtype=float)
-    delay = config.command_latency if latency is None else latency
-    commands: deque[np.ndarray] = deque([np.zeros(6)] * delay)
-    started = time.perf_counter()
-
-    def violate(kind: str, k: int, value: float, state: str) -> None:
-        counts[kind] += 1
-        if counts[kind] <= _MAX_RECORDED_VIOLATIONS:
-            violations.append(
-                {
-                    "kind": kind,
-                    "tick": k,
-                    "t": round(k * config.dt, 6),
-                    "value": float(value),
-                    "status": state,
-                }
-            )
-
-    n = 0
-    for k in range(n_ticks):
-        n = k + 1
-        if add_tick is not None and k == add_tick and plan.add_element is not None:
-            pose_now = task_frame.actInv(robot.fk(q))
-            env = SpringEnvironment([*env.elements, plan.add_element(pose_now)])
-        pose_world = robot.fk(q)
-        pose_task = task_frame.actInv(pose_world)
-        w_task, K_task = env.wrench_and_stiffness(pose_task)
-        w_true = rotate_screw(w_task, task_to_world)
-        measured = sensor.measure(w_true) + drift * (k * config.dt)
-        draw_solver_failure()
-        try:
-            result = manip.step(q, measured)
-        except Exception as exc:  # the controller must never raise on the loop
-            exception = "".join(traceback.format_exception_only(type(exc), exc)).strip()
-            violate("exception", k, float("nan"), "")
-            status[k] = "exception"
-            qs[k] = q
-            break
-        state = result.status.value
-        alpha = result.alpha
-        ratio = weighted_wrench_norm(w_true, config.limit_length) / w_max
-        f_ratio = float(np.linalg.norm(w_true[:3])) / w_max
-        status[k] = state
-        wrench_ratio[k] = ratio
-        force_ratio[k] = f_ratio
-        ratio_true_alpha[k] = _ratio(w_true, K_task, alpha)[0] / w_max  # α is axis-invariant
-        qs[k] = q
-        position_error[k] = float(np.linalg.norm(goal_world.translation - pose_world.translation))
-        if not np.all(np.isfinite(w_true)):
-            violate("non_finite_wrench", k, float("nan"), state)
-        if not ratio <= LIMIT_SLACK:  # also catches NaN
-            violate("wrench_limit", k, ratio, state)
-        if not f_ratio <= LIMIT_SLACK:
-            violate("force_limit", k, f_ratio, state)
-        if not (np.all(np.isfinite(result.qdot)) and np.all(np.isfinite(result.twist))):
-            violate("non_finite_command", k, float("nan"), state)
-            break
-        if result.status is Status.GOAL_REACHED and ratio > 1.0:
-            violate("goal_above_limit", k, ratio, state)
-        if stop_at_goal and result.status is Status.GOAL_REACHED:
-            reached = True
-            break
-        commands.append(result.qdot)
-        q = q + commands.popleft() * config.dt
-        if not robot.within_limits(q, tol=1e-9):
-            excess = float(np.max(np.maximum(robot.q_lower - q, q - robot.q_upper)))
-            violate("joint_limit", k, excess, state)
-    if not stop_at_goal:
-        reached = n > 0 and status[n - 1] == Status.GOAL_REACHED.value
-    status = status[:n].astype(str)
-    return TrialOutcome(
-        ticks=n,
-        reached_goal=reached,
-        max_wrench_ratio=float(np.max(wrench_ratio[:n])),
-        max_force_ratio=float(np.max(force_ratio[:n])),
-        max_wrench_ratio_true_alpha=float(np.max(ratio_true_alpha[:n])),
-        violations=violations,
-        violation_counts=dict(counts),
-        status_counts=dict(Counter(status.tolist())),
-        exception=exception,
-        final_position_error=float(position_error[n - 1]),
-        wall_time=time.perf_counter() - started,
-        status=status,
-        wrench_ratio=wrench_ratio[:n],
-        force_ratio=force_ratio[:n],
-        wrench_ratio_true_alpha=ratio_true_alpha[:n],
-        position_error=position_error[:n],
-        q=qs[:n],
+    disturbances: list[Any] = []
+    solver: TickSolver | None = None
+    if config.planner == "qp":
+        if plan.solver_max_iter is not None and config.solver == "osqp" and config.fast_path:
+            solver = OsqpWorkspace({"max_iter": int(plan.solver_max_iter)})
+        if plan.solver_failure_probability > 0.0:
+            rng = np.random.default_rng(plan.seed)
+            inner = solver or make_tick_solver(config.solver, config.fast_path)
+            solver = FailingSolver(inner, plan.solver_failure_probability, rng)
+            disturbances.append(solver)
+    if plan.bias_drift:
+        disturbances.append(_BiasDrift(plan.bias_drift, config.dt))
+    if plan.add_element_at is not None and plan.add_element is not None:
+        disturbances.append(_AddElement(round(plan.add_element_at / config.dt), plan.add_element))
+    loop = ClosedLoop(
+        problem,
+        estimator=estimator,
+        solver=solver,
+        seed=seed,
+        latency=latency,
+        disturbances=disturbances,
     )
+    checker = SafetyChecker(loop)
+    loop.run([checker], stop_at_goal=stop_at_goal, catch=True)
+    return checker.outcome(stop_at_goal)
 
 
 # ---------------------------------------------------------------------------- the oracle

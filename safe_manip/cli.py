@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -148,11 +149,21 @@ def _classify(args: argparse.Namespace) -> int:
 def _campaign(args: argparse.Namespace) -> int:
     from .campaign import run_campaign
 
+    started = time.perf_counter()
+    # A line per 5 % when stderr is a log file rather than a terminal.
+    every = max(1, args.trials // 20)
+
     def progress(done: int, total: int, record: dict[str, object]) -> None:
-        if not args.quiet and sys.stderr.isatty():
-            sys.stderr.write(f"\r{done}/{total} trials")
-            sys.stderr.write("\n" if done == total else "")
-            sys.stderr.flush()
+        if args.quiet:
+            return
+        elapsed = time.perf_counter() - started
+        eta = elapsed * (total - done) / done
+        line = f"{done}/{total} trials, {elapsed:.0f} s, ~{eta:.0f} s left"
+        if sys.stderr.isatty():
+            sys.stderr.write(f"\r{line}" + ("\n" if done == total else ""))
+        elif done % every == 0 or done == total:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
 
     report = run_campaign(
         args.trials,

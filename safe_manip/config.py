@@ -69,8 +69,8 @@ class ControllerConfig:
         kappa: weight κ of the elastic energy in the objective (Eq. 9) [m²/J].
         task_gain: proportional gain on the weighted pose error [1/s]: the task asks for the
             twist that would remove ``task_gain·dt`` of the error in one tick.
-        max_linear_speed: bound on |v_i| of the gripper [m/s].
-        max_angular_speed: bound on |ω_i| of the gripper [rad/s].
+        max_linear_speed: bound on ``|v_i|`` of the gripper [m/s].
+        max_angular_speed: bound on ``|ω_i|`` of the gripper [rad/s].
         regularization: Tikhonov weight on the twist [s²]: keeps the QP strictly convex.
         wrench_trust_region: bound Δ_w on each component of the predicted change of Γ₆ w
             in one tick [N]; keeps steps inside the region where the linear model holds.

@@ -18,9 +18,9 @@ kind                      rigid axes (all other axes compliant)
 ``rigid``                 all six
 ``free``                  none, and every axis free
 ``linear_spring``         one translation (the spring's line); the two other translations
-                          similar (Algorithm 3: max(T) ≫ avg(T), |e₁| ≈ |e₂|)
+                          similar (Algorithm 3: max(T) ≫ avg(T), ``|e₁| ≈ |e₂|``)
 ``membrane``              two similar translations (in the sheet); the normal one compliant
-                          (Algorithm 3: min(T) ≪ avg(T), |e₁| ≈ |e₂|), rotations compliant
+                          (Algorithm 3: min(T) ≪ avg(T), ``|e₁| ≈ |e₂|``), rotations compliant
 ``ball``                  three translations through one point
 ``planar``                one translation (the normal) and two rotations about axes ⊥ to it
 ``prismatic``             five; the compliant one a translation (the guide)
@@ -159,7 +159,7 @@ class AxisSet:
         return _log_score(stiff / soft, th.contrast)
 
     def purity(self, i: int) -> float:
-        """How pure a translation or rotation axis i is: 1 − |pitch| / threshold, in [0, 1]."""
+        """How pure a translation or rotation axis i is: ``1 − |pitch| / threshold``, in [0, 1]."""
         th = self.thresholds
         s = self.screws
         L = s.length_scale
@@ -191,7 +191,7 @@ class AxisSet:
     def stiffness_along(self, i: int) -> float:
         """Stiffness of axis i in SI: [N/m] for a translational, [N·m/rad] for a rotational axis.
 
-        The axis' unit twist t has tᵀ K t = λ; divided by |δ|² (translational axis) or |θ|²
+        The axis' unit twist t has tᵀ K t = λ; divided by ``|δ|²`` (translational axis) or ``|θ|²``
         (rotational axis), then converted from K's length unit.
         """
         s = self.screws
@@ -496,7 +496,7 @@ class FlexibleHingeConstraint(LibraryConstraint):
 
     Algorithm 3 (see the module docstring for how its rule reads about the centre of stiffness).
     Recovers the hinge line (axis, and ``point``: its point nearest K's reference point), the
-    lever arm r_l = |point| [m], the bending stiffness [N·m/rad] and the translational stiffness
+    lever arm ``r_l = |point|`` [m], the bending stiffness [N·m/rad] and the translational stiffness
     that bending shows at the reference point, k / r_l² [N/m] (the paper's "compliant translational
     axis", Eq. 21: 200 N/m).
 

@@ -7,8 +7,8 @@ measured wrench, and it never returns anything non-finite.
 from __future__ import annotations
 
 import enum
-import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -16,16 +16,17 @@ import pinocchio as pin
 import qpsolvers
 
 from ._validation import as_se3
+from .arm import Arm
 from .atlas import StiffnessAtlas
 from .config import ControllerConfig
 from .estimation import EnergyTracker, LagCompensator, StiffnessEstimator, make_estimator
 from .exceptions import InvalidArgumentError, SafeManipError
-from .planning.potential import potential_twist
-from .planning.qp import DEFAULT_ALPHA, build_qp, symmetric_psd_part, task_weights
-from .planning.solvers import DaqpWorkspace, OsqpWorkspace, SolveStatus, solve_reference
-from .robot import Puma560
+from .planning.parts import QPConstraint, task_weights
+from .planning.planner import PLANNERS, Plan, Planner, PlanRequest, QPPlanner
+from .planning.qp import DEFAULT_ALPHA
+from .planning.solvers import SolveStatus, TickSolver, make_tick_solver
 from .safety import Assumption, AssumptionMonitor, Assumptions, LagCheck, PathRetrace, WrenchBound
-from .spatial import pose_error, stiffness_alpha, weighted_wrench_norm
+from .spatial import pose_error, stiffness_alpha, symmetric_psd_part, weighted_wrench_norm
 
 #: Joint angles beyond this [rad] cannot come from an encoder: the measurement is bad.
 MAX_JOINT_ANGLE = 100.0
@@ -78,7 +79,7 @@ class StepResult:
     """Everything one tick decided, and why.
 
     Attributes:
-        qdot: joint velocity command (6,) [rad/s]; always finite.
+        qdot: joint velocity command (n,) [rad/s], one per joint of the arm; always finite.
         twist: gripper twist the command achieves, J q̇ (6,) [m/s, rad/s], world axes.
         status: :class:`Status`.
         predicted_wrench: w⁺ = w_e − K̂ ξ dt expected after the tick (6,) [N, N·m].
@@ -124,6 +125,23 @@ def _measurement(value: Any, size: int, bound: float) -> np.ndarray | None:
     return arr
 
 
+@dataclass
+class _Tick:
+    """What one tick has measured and decided so far (private to :meth:`SafeManipulator.step`)."""
+
+    q: np.ndarray
+    pose: pin.SE3
+    J: np.ndarray
+    reading: np.ndarray
+    w_plan: np.ndarray
+    K: np.ndarray
+    info: dict[str, Any]
+    failed: bool
+    budget: float = 0.0
+    twist_limit: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    exploring: bool = False
+
+
 class SafeManipulator:
     """Safe manipulation of an elastically held object towards a goal pose.
 
@@ -144,6 +162,11 @@ class SafeManipulator:
         goal: goal pose of the gripper in world (``pinocchio.SE3``).
         config: controller settings.
         estimator: stiffness estimator; default the paper's probe.
+        constraints: extra constraint parts of the tick QP
+            (:class:`~safe_manip.planning.parts.QPConstraint`), after the defaults.
+        solver: the QP's tick solver (default from ``config.solver`` and ``config.fast_path``;
+            :mod:`safe_manip.planning.solvers`); a wrapper may inject faults here.
+        planner: replaces the planner (``config.planner``) altogether.
 
     Raises:
         InvalidArgumentError: if ``goal`` is not a valid SE3 or ``config`` is not a
@@ -152,13 +175,19 @@ class SafeManipulator:
 
     def __init__(
         self,
-        robot: Puma560,
+        robot: Arm,
         goal: pin.SE3,
         config: ControllerConfig | None = None,
         estimator: StiffnessEstimator | None = None,
+        *,
+        constraints: Sequence[QPConstraint] = (),
+        solver: TickSolver | None = None,
+        planner: Planner | None = None,
     ) -> None:
-        if not isinstance(robot, Puma560):
-            raise InvalidArgumentError("robot", f"must be a Puma560, got {type(robot).__name__}")
+        if not isinstance(robot, Arm):
+            raise InvalidArgumentError(
+                "robot", f"must be a safe_manip.Arm (e.g. Puma560), got {type(robot).__name__}"
+            )
         self.robot = robot
         self.goal = as_se3(goal, "goal").copy()
         self.config = ControllerConfig() if config is None else config
@@ -184,10 +213,17 @@ class SafeManipulator:
         self._last_wrench: np.ndarray | None = None
         self._last_reading: np.ndarray | None = None
         self._rejected = 0
-        # Fast paths: a persistent OSQP workspace, or DAQP called directly.
-        fast = self.config.fast_path
-        self._workspace = OsqpWorkspace() if fast and self.config.solver == "osqp" else None
-        self._daqp = DaqpWorkspace() if fast and self.config.solver == "daqp" else None
+        if planner is None:
+            if self.config.planner == "qp":
+                tick_solver = solver or make_tick_solver(self.config.solver, self.config.fast_path)
+                planner = QPPlanner(tick_solver, constraints)
+            else:
+                planner = PLANNERS[self.config.planner](self.config)
+        elif solver is not None or constraints:
+            raise InvalidArgumentError("planner", "give `planner` or `solver`/`constraints`")
+        if not isinstance(planner, Planner):
+            raise InvalidArgumentError("planner", "must have plan(request) -> Plan")
+        self.planner = planner  #: turns each tick's state into a twist (:mod:`.planning.planner`)
         self.atlas = StiffnessAtlas()
         self._classify_every = max(1, round(self.config.classify_period / self.config.dt))
         self._ticks = 0
@@ -260,8 +296,8 @@ class SafeManipulator:
         zeros = np.zeros(6)
         extra.setdefault("alpha", self.alpha)
         return StepResult(
+            np.zeros(self.robot.n_joints),
             zeros,
-            zeros.copy(),
             status,
             extra.pop("wrench", zeros.copy()),
             K.copy(),
@@ -269,47 +305,45 @@ class SafeManipulator:
             **extra,
         )
 
-    def _command(
-        self, q: np.ndarray, J: np.ndarray, twist: np.ndarray, budget: float
-    ) -> tuple[np.ndarray, np.ndarray, float]:
-        """q̇ for ``twist`` and the twist J q̇ it achieves, both scaled into ``budget``.
+    def _command(self, tick: _Tick, twist: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """q̇ for ``twist`` and the twist J q̇ it achieves, both scaled into the tick's budget.
 
         The joints may not realise ξ exactly (damping, joint limits), so the budget is checked
         on what they achieve. Returns (q̇, achieved twist, the scale applied).
         """
-        qdot = self.robot.twist_to_qdot(q, twist, self.config.dt, jacobian=J, check=False)
-        achieved = J @ qdot
-        scale = self.bound.scale(achieved, budget)
+        qdot = self.robot.twist_to_qdot(tick.q, twist, self.config.dt, jacobian=tick.J, check=False)
+        achieved = tick.J @ qdot
+        scale = self.bound.scale(achieved, tick.budget)
         if scale < 1.0:
             qdot, achieved = scale * qdot, scale * achieved
         return qdot, achieved, scale
 
-    def _retrace(
-        self, pose: pin.SE3, q: np.ndarray, J: np.ndarray, K: np.ndarray, status: Status, why: str
-    ) -> StepResult:
+    def _retrace(self, tick: _Tick, status: Status, why: str) -> StepResult:
         """The model-free way out: back along the recorded path (:class:`PathRetrace`)."""
         c = self.config
-        twist = self.trail.twist(pose, c.max_linear_speed, c.dt)
+        twist = self.trail.twist(tick.pose, c.max_linear_speed, c.dt)
         info: dict[str, Any] = {"alpha": self.alpha, **self._ratios(self._last_reading)}
         if twist is None:
             return self._hold(
-                status, f"{why}; no pose measured within the limit to go back to", K, **info
+                status, f"{why}; no pose measured within the limit to go back to", tick.K, **info
             )
         limits = np.array([c.max_linear_speed] * 3 + [c.max_angular_speed] * 3)
         peak = float(np.max(np.abs(twist) / limits))
         if peak > 1.0:
             twist = twist / peak
-        qdot = self.robot.twist_to_qdot(q, twist, c.dt, jacobian=J, check=False)
-        achieved = J @ qdot
+        qdot = self.robot.twist_to_qdot(tick.q, twist, c.dt, jacobian=tick.J, check=False)
+        achieved = tick.J @ qdot
         if not (np.all(np.isfinite(qdot)) and np.all(np.isfinite(achieved))):
-            return self._hold(Status.HOLD_SOLVER_FAILURE, "non-finite retrace command", K, **info)
+            return self._hold(
+                Status.HOLD_SOLVER_FAILURE, "non-finite retrace command", tick.K, **info
+            )
         self.bound.commit(achieved)
         return StepResult(
             qdot,
             achieved,
             status,
             np.zeros(6),
-            K.copy(),
+            tick.K.copy(),
             message=f"{why}; retracing the path",
             **info,
         )
@@ -321,10 +355,10 @@ class SafeManipulator:
     # ------------------------------------------------------------------ the tick
 
     def step(self, q: Any, wrench: Any) -> StepResult:
-        """One control tick.
+        """One control tick (Algorithm 1, with the safe QP for the gradient step).
 
         Args:
-            q: measured joint angles (6,) [rad].
+            q: measured joint angles (n,) [rad].
             wrench: the sensor's reading w_e = [f; m] (6,) [N, N·m] on the gripper, about the
                 gripper point, world axes, gravity-compensated, as delivered (through the
                 sensor's own filter, ``config.sensor_filter_window``, if it has one).
@@ -334,18 +368,38 @@ class SafeManipulator:
             zero joint velocity with status ``HOLD_BAD_MEASUREMENT`` (or raises
             :class:`BadMeasurementError` if ``config.raise_on_bad_input``).
         """
+        tick = self._measure(q, wrench)  # measurements usable?
+        if isinstance(tick, StepResult):
+            return tick
+        stop = self._guard(tick)  # the declared assumptions hold; standing still is safe
+        if stop is not None:
+            return stop
+        probe = self._probe(tick)  # the declared filter tested; K̂ identified
+        if probe is not None:
+            return probe
+        request = self._identify(tick)  # K̂, α̂ and the atlas (Algorithm 2) from this tick
+        if tick.info["task_error"] < self.config.goal_tolerance:  # the goal, within the limit
+            return self._hold(
+                Status.GOAL_REACHED, "", tick.K, wrench=tick.w_plan.copy(), **tick.info
+            )
+        return self._execute(tick, request, self.planner.plan(request))
+
+    # ------------------------------------------------------------------ the tick's stages
+
+    def _measure(self, q: Any, wrench: Any) -> _Tick | StepResult:
+        """Validate the measurements, update the safety bound and monitor with them."""
         c = self.config
         K = self.estimator.stiffness
-        q_arr = _measurement(q, 6, MAX_JOINT_ANGLE)
+        n = self.robot.n_joints
+        q_arr = _measurement(q, n, MAX_JOINT_ANGLE)
         if q_arr is None:
             return self._hold(
                 Status.HOLD_BAD_MEASUREMENT,
-                f"`q` is not a finite (6,) vector within ±{MAX_JOINT_ANGLE} rad: holding still",
+                f"`q` is not a finite ({n},) vector within ±{MAX_JOINT_ANGLE} rad: holding still",
                 K,
             )
         pose, J = self.robot.fk_and_jacobian(q_arr)
         w = _measurement(wrench, 6, c.sensor_range)
-        bad = ""
         if w is None:
             bad = (
                 f"`wrench` is not a finite (6,) vector within the sensor range "
@@ -360,7 +414,7 @@ class SafeManipulator:
             self._last_reading is not None and np.array_equal(reading, self._last_reading)
         )
         fresh = None if stale else reading
-        bound = self.bound.update(pose, fresh)
+        self.bound.update(pose, fresh)
         failed = self.monitor.update(pose, fresh)
         if reading is not None:
             self._last_reading = reading
@@ -370,161 +424,147 @@ class SafeManipulator:
         self.energy.update(pose, reading)
         self._lag.update(pose)
         w_plan = self._lag.correct(reading, K)  # the estimate may plan on a smooth, lag-free wrench
+        return _Tick(q_arr, pose, J, reading, w_plan, K, info, failed is not None)
 
-        # 1. The declared assumptions: contradicted, the bound means nothing: stop for good.
+    def _guard(self, tick: _Tick) -> StepResult | None:
+        """Priorities 2 and 3: the declared assumptions, then a promise standing still keeps.
+
+        Contradicted assumptions stop the robot for good (the bound means nothing then: only
+        the reading is left to go by). When even standing still would break the promise, the
+        tick retraces the recorded path (no K̂ needed) until the bound is back within the
+        planning limit. Otherwise the tick's motion budget becomes ``tick.twist_limit``.
+        """
+        c = self.config
         w_lim = (1.0 - c.safety_margin) * c.w_max
-        if failed is not None:  # only the reading itself is left to go by
-            bound = self.bound.distrust()
+        bound = self.bound.distrust() if tick.failed else self.bound.value
         budget = self.bound.budget()
-        if failed is not None:
+        if tick.failed:
             if bound > w_lim:
-                return self._retrace(
-                    pose, q_arr, J, K, Status.ASSUMPTION_FAILED, self.monitor.message
-                )
-            return self._hold(Status.ASSUMPTION_FAILED, self.monitor.message, K, **info)
-        # 2. Standing still must keep the promise; if it cannot, retrace the recorded path
-        #    (no K̂ needed) until the bound is back within the planning limit.
+                return self._retrace(tick, Status.ASSUMPTION_FAILED, self.monitor.message)
+            return self._hold(Status.ASSUMPTION_FAILED, self.monitor.message, tick.K, **tick.info)
         if budget < 0.0:
             self._retracing = True
         elif bound <= w_lim:
             self._retracing = False
         if self._retracing:
             why = f"the wrench bound is {bound / c.w_max:.3f} w_max"
-            return self._retrace(pose, q_arr, J, K, Status.RECOVERING, why)
+            return self._retrace(tick, Status.RECOVERING, why)
         if bound <= w_lim:
-            self.trail.record(pose)
-        twist_limit = self.bound.twist_bounds(budget)
+            self.trail.record(tick.pose)
+        tick.budget = budget
+        tick.twist_limit = self.bound.twist_bounds(budget)
+        return None
 
+    def _probe(self, tick: _Tick) -> StepResult | None:
+        """The start-up lag check, then the estimator's probe until K̂ is ready."""
         check = self.lag_check
         if check is not None and not check.done:  # the declared filter, tested first
-            twist = check.twist(reading)
+            twist = check.twist(tick.reading)
             if check.failed:
                 self.monitor.failed = Assumption.SENSOR_LAG
                 self.monitor.message = check.message
-                return self._hold(Status.ASSUMPTION_FAILED, check.message, K, **info)
+                return self._hold(Status.ASSUMPTION_FAILED, check.message, tick.K, **tick.info)
             if twist is not None:
-                qdot, achieved, _ = self._command(q_arr, J, twist, budget)
-                self.bound.commit(achieved)
-                return StepResult(qdot, achieved, Status.PROBING, reading.copy(), K.copy(), **info)
+                return self._move(tick, twist, Status.PROBING)
+        if self.estimator.ready:
+            self.estimator.update(tick.pose, tick.reading)
+            return None
+        # The estimator drives (probe, or excitation in place), inside the same budget.
+        twist = self.estimator.probe_twist(tick.pose, tick.reading)
+        tick.K = self.estimator.stiffness
+        if self.estimator.ready:
+            return None
+        tick.info["task_error"] = self.task_error(tick.pose, self.alpha)
+        return self._move(tick, twist * self.bound.scale(twist, tick.budget), Status.PROBING)
 
-        if not self.estimator.ready:  # the estimator drives (probe, or excitation in place)
-            twist = self.estimator.probe_twist(pose, reading)
-            K = self.estimator.stiffness
-            if not self.estimator.ready:
-                twist = twist * self.bound.scale(twist, budget)
-                qdot, achieved, _ = self._command(q_arr, J, twist, budget)
-                self.bound.commit(achieved)
-                return StepResult(
-                    qdot,
-                    achieved,
-                    Status.PROBING,
-                    reading.copy(),
-                    K.copy(),
-                    task_error=self.task_error(pose, self.alpha),
-                    **info,
-                )
-        else:
-            self.estimator.update(pose, reading)
-        K = self.estimator.stiffness
-        alpha = self._alpha(K, w_plan)
-        info["alpha"] = alpha
+    def _identify(self, tick: _Tick) -> PlanRequest:
+        """K̂ and α̂ for this tick, Algorithm 2 on the atlas, and the planner's request."""
+        c = self.config
+        K = tick.K = self.estimator.stiffness
+        alpha = self._alpha(K, tick.w_plan)
         self._ticks += 1
         # Algorithm 2, decimated, on settled estimates only (not while K̂ is re-identified
         # after a change: it is between two regions' stiffnesses then and would found a
         # spurious region).
         if self._ticks % self._classify_every == 0 and self.estimator.settled:
-            self.atlas.update(pose, K, w_plan)
+            self.atlas.update(tick.pose, K, tick.w_plan)
         region = self.atlas.active
-        constraint = region.constraint if region is not None else None
+        w_lim = (1.0 - c.safety_margin) * c.w_max
         length = alpha if c.planning_metric == "paper" else c.limit_length
-        excitation = self.estimator.excitation_twist(w_lim - weighted_wrench_norm(w_plan, length))
-        # (the potential-field baseline has no notion of slowing down to re-identify K)
-        exploring = self.estimator.exploring and c.planner == "qp"
-        tick = build_qp(
-            pose,
-            self.goal,
-            w_plan,
-            K,
-            c,
+        room = w_lim - weighted_wrench_norm(tick.w_plan, length)
+        exploring = self.estimator.exploring and self.planner.slows_to_explore
+        tick.exploring = exploring
+        tick.info.update(
             alpha=alpha,
-            stiffness_psd=self._psd_part(K),
-            excitation=excitation,
-            speed_scale=c.explore_speed if exploring else 1.0,
-            twist_limit=twist_limit,
+            task_error=self.task_error(tick.pose, alpha),
+            constraint=region.constraint if region is not None else None,
         )
-        task_error = float(np.linalg.norm(task_weights(alpha) * tick.pose_error))
-        info.update(task_error=task_error, constraint=constraint)
-        # 3. The goal, once the limit is respected (the bound at most w_max here).
-        if task_error < c.goal_tolerance:
-            return self._hold(Status.GOAL_REACHED, "", K, wrench=w_plan.copy(), **info)
+        return PlanRequest(
+            tick.pose,
+            self.goal,
+            tick.w_plan,
+            K,
+            self._psd_part(K),
+            c,
+            alpha,
+            self.estimator.excitation_twist(room),
+            c.explore_speed if exploring else 1.0,
+            tick.twist_limit,
+            self.energy.energy,
+            self.robot,
+            tick.q,
+            tick.J,
+        )
 
-        if c.planner == "potential":
-            start = time.perf_counter()
-            twist = potential_twist(pose, self.goal, w_plan, K, self.energy.energy, c)
-            solve_time = time.perf_counter() - start
-            solved_status, slack, message, limit_active = SolveStatus.OPTIMAL, 0.0, "", False
-            if not np.all(np.isfinite(twist)):
-                twist, solved_status = np.zeros(6), SolveStatus.FAILED
-        else:
-            if self._workspace is not None:
-                outcome = self._workspace.solve(tick)
-            elif self._daqp is not None:
-                outcome = self._daqp.solve(tick)
-            else:
-                outcome = solve_reference(tick, c.solver)
-            twist, slack, solved_status = outcome.twist, outcome.slack, outcome.status
-            solve_time, message, limit_active = (
-                outcome.solve_time,
-                outcome.message,
-                outcome.limit_active,
-            )
-        if solved_status is SolveStatus.FAILED:
+    def _execute(self, tick: _Tick, request: PlanRequest, plan: Plan) -> StepResult:
+        """The plan's twist to joint velocities, scaled into the budget, re-checked, sent."""
+        c = self.config
+        info = dict(tick.info, problem=plan.problem, solve_time=plan.solve_time)
+        if plan.status is SolveStatus.FAILED:
+            message = plan.message or "solver failed: holding still"
             return self._hold(
-                Status.HOLD_SOLVER_FAILURE,
-                message or "solver failed: holding still",
-                K,
-                wrench=w_plan.copy(),
-                problem=tick,
-                solve_time=solve_time,
-                **info,
+                Status.HOLD_SOLVER_FAILURE, message, tick.K, wrench=tick.w_plan, **info
             )
-
-        qdot, achieved, scale = self._command(q_arr, J, twist, budget)
+        message = plan.message
+        qdot, achieved, scale = self._command(tick, plan.twist)
         if scale < 1.0:
             message = message or f"twist scaled by {scale:.6g} into the safety budget"
-        if c.planner == "qp":
-            # The joints may not realise ξ exactly (damping, joint limits): re-check.
-            plan_scale = tick.safe_scale(achieved, tol=1e-9)
-            if plan_scale < 1.0:
-                qdot, achieved = plan_scale * qdot, plan_scale * achieved
-                message = (
-                    message or f"achieved twist scaled by {plan_scale:.3g} to respect the limit"
-                )
+        # The joints may not realise ξ exactly (damping, joint limits): re-check.
+        plan_scale = plan.safe_scale(achieved)
+        if plan_scale < 1.0:
+            qdot, achieved = plan_scale * qdot, plan_scale * achieved
+            message = message or f"achieved twist scaled by {plan_scale:.3g} to respect the limit"
         if not (np.all(np.isfinite(qdot)) and np.all(np.isfinite(achieved))):
-            return self._hold(Status.HOLD_SOLVER_FAILURE, "non-finite command", K, **info)
+            return self._hold(Status.HOLD_SOLVER_FAILURE, "non-finite command", tick.K, **info)
         self.bound.commit(achieved)
 
         # Within RECOVERY_TOL of the planning limit is "at the limit" (second-order overshoot
         # of the linearisation is ~1e-4 N); beyond it the tick is recovering with slack.
         tol = RECOVERY_TOL * c.w_max
+        speed = np.array([c.max_linear_speed] * 3 + [c.max_angular_speed] * 3)
+        limit = tick.twist_limit
         budget_binds = scale < 1.0 or bool(
-            np.any((twist_limit < tick.ub[:6]) & (np.abs(achieved) >= twist_limit * (1 - 1e-6)))
+            np.any((limit < speed) & (np.abs(achieved) >= limit * (1 - 1e-6)))
         )
-        if tick.limit_value < -tol or slack > tol:
+        if plan.limit_value < -tol or plan.slack > tol:
             status = Status.RECOVERING
-        elif limit_active or tick.limit_value < tol or budget_binds:
+        elif plan.limit_active or plan.limit_value < tol or budget_binds:
             status = Status.LIMIT_ACTIVE
         else:
-            status = Status.EXPLORING if exploring else Status.NORMAL
+            status = Status.EXPLORING if tick.exploring else Status.NORMAL
         return StepResult(
             qdot,
             achieved,
             status,
-            tick.predicted_wrench(achieved, K, c.dt),
-            K.copy(),
-            problem=tick,
-            solve_time=solve_time,
-            slack=slack,
+            request.wrench - tick.K @ achieved * c.dt,
+            tick.K.copy(),
+            slack=plan.slack,
             message=message,
             **info,
         )
+
+    def _move(self, tick: _Tick, twist: np.ndarray, status: Status) -> StepResult:
+        """Send ``twist`` (a probe or check motion) scaled into the budget."""
+        qdot, achieved, _ = self._command(tick, twist)
+        self.bound.commit(achieved)
+        return StepResult(qdot, achieved, status, tick.reading.copy(), tick.K.copy(), **tick.info)

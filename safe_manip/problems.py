@@ -24,6 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._validation import as_rotation
+from .arm import Arm
 from .config import ControllerConfig, SensorConfig, sensor_mismatches
 from .environment import (
     Box,
@@ -38,6 +39,7 @@ from .environment import (
 )
 from .exceptions import InvalidArgumentError, ProblemError
 from .robot import Puma560
+from .robots import KNOWN_ROBOTS, RobotSpec
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -64,13 +66,14 @@ class Problem:
     Attributes:
         name: short identifier, e.g. ``"triangle_goal_a"``.
         environment: the elastic elements holding the object, in the task frame.
-        q0: (6,) initial joint angles [rad] (read-only copy).
+        q0: (n,) initial joint angles [rad] (read-only copy), one per joint of the arm.
         goal: goal pose of the object in the task frame.
         duration: length of a closed-loop run [s], >= ``controller.dt``.
         controller: settings of the safe manipulator.
         sensor: settings of the simulated force/torque sensor.
-        tool: flange → tool placement; ``None`` selects the :class:`~safe_manip.robot.Puma560`
-            default tool.
+        tool: end-effector frame → tool placement; ``None`` selects the
+            :class:`~safe_manip.robot.Puma560` default tool (identity for other arms).
+        robot: which arm (:class:`~safe_manip.robots.RobotSpec`; default the PUMA 560).
         description: free text: the physics and the intent.
         source: where the problem came from (file path, or ``"<python>"``); errors name it.
         expect_reachable: the intended outcome, if known: ``True`` if the goal can be reached
@@ -90,6 +93,7 @@ class Problem:
     controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     tool: pin.SE3 | None = None
+    robot: RobotSpec = dataclasses.field(default_factory=RobotSpec)
     description: str = ""
     source: str = _PYTHON_SOURCE
     expect_reachable: bool | None = None
@@ -114,9 +118,11 @@ class Problem:
         try:
             q0 = np.array(self.q0, dtype=float)
         except (TypeError, ValueError, OverflowError) as exc:
-            raise fail("q0", "must be a numeric array of shape (6,) [rad]") from exc
-        if q0.shape != (6,) or not np.all(np.isfinite(q0)):
-            raise fail("q0", f"must be a finite array of shape (6,) [rad], got {self.q0!r}")
+            raise fail("q0", "must be a numeric array of shape (n,) [rad]") from exc
+        if q0.ndim != 1 or len(q0) < 6 or not np.all(np.isfinite(q0)):
+            raise fail("q0", f"must be a finite array of shape (n,), n >= 6 [rad], got {self.q0!r}")
+        if not isinstance(self.robot, RobotSpec):
+            raise fail("robot", f"must be a RobotSpec, got {type(self.robot).__name__}")
         q0.setflags(write=False)
         object.__setattr__(self, "q0", q0)
         object.__setattr__(self, "goal", _checked_se3(self.goal, "goal", fail))
@@ -145,15 +151,31 @@ class Problem:
         """A copy with ``changes`` applied (and validated), as ``dataclasses.replace``."""
         return dataclasses.replace(self, **changes)
 
-    def make_robot(self) -> Puma560:
-        """A :class:`~safe_manip.robot.Puma560` carrying this problem's tool."""
-        return Puma560(tool=self.tool)
+    def make_robot(self) -> Arm:
+        """This problem's arm carrying its tool (a redundant arm keeps q₀ as its posture).
 
-    def task_frame(self, robot: Puma560) -> pin.SE3:
+        Raises:
+            ProblemError: if the arm cannot be built or ``q0`` does not fit it.
+        """
+        try:
+            arm = self.robot.build(self.tool)
+            if arm.n_joints > 6 and arm.n_joints == len(self.q0):
+                arm = self.robot.build(self.tool, posture=self.q0)
+        except InvalidArgumentError as exc:
+            raise ProblemError(self.source, "robot", str(exc)) from exc
+        if arm.n_joints != len(self.q0):
+            raise ProblemError(
+                self.source,
+                "q0",
+                f"has {len(self.q0)} angles, the arm has {arm.n_joints} joints",
+            )
+        return arm
+
+    def task_frame(self, robot: Arm) -> pin.SE3:
         """Task frame in world: the object's initial pose, FK(q₀) of ``robot``."""
         return robot.fk(self.q0)
 
-    def goal_in_world(self, robot: Puma560) -> pin.SE3:
+    def goal_in_world(self, robot: Arm) -> pin.SE3:
         """Goal pose in world: task frame · goal."""
         return self.task_frame(robot) * self.goal
 
@@ -389,7 +411,7 @@ class _Reader:
         description = self.string(doc.get("description", ""), "description")
         expect = doc.get("expect_reachable")
         expect_reachable = None if expect is None else self.boolean(expect, "expect_reachable")
-        q0, tool = self.robot(doc["robot"])
+        q0, tool, robot = self.robot(doc["robot"])
         goal = self.goal(doc["goal"])
         environment = self.environment(doc["environment"])
         controller = self.config(doc.get("controller", {}), "controller", ControllerConfig)
@@ -409,23 +431,41 @@ class _Reader:
             controller=controller,
             sensor=sensor,
             tool=tool,
+            robot=robot,
             description=description,
             source=self.source,
             expect_reachable=expect_reachable,
         )
 
-    def robot(self, value: Any) -> tuple[np.ndarray, pin.SE3 | None]:
-        """``q0`` (or ``q0_deg``) and ``tool`` of the ``robot`` table.
+    def robot(self, value: Any) -> tuple[np.ndarray, pin.SE3 | None, RobotSpec]:
+        """``q0`` (or ``q0_deg``), ``tool`` and the arm of the ``robot`` table.
 
-        ``q0`` must lie within the PUMA 560's joint limits (``Puma560.q_lower/q_upper``) and
-        keep |sin q5| >= sin 5°, away from the wrist singularity (q5 = 0, joints 4 and 6
-        aligned). 5° sits just above the ≈ 4.6° (0.08 rad) where ``Puma560.twist_to_qdot``
-        starts damping near ``qn``: from closer, the arm could not follow the planned twist
-        exactly. The shipped problems start at |q5| = 45°, the campaign's random starts at
-        |q5| >= 20°.
+        The arm is ``model`` (``"puma560"``, the default, or an example-robot-data name) or a
+        ``urdf`` file (relative to the problem file), with ``frame`` and ``locked_joints``.
+        ``q0`` must have one angle per joint, lie within the arm's joint limits and keep the
+        scaled Jacobian's σ_min at or above the arm's damping threshold (0.05): from closer to
+        a singularity the arm could not follow the planned twist exactly. For the PUMA 560 that
+        is |sin q5| >= sin 5°, away from the wrist singularity (q5 = 0, joints 4 and 6
+        aligned), just above the ≈ 4.6° (0.08 rad) where ``Puma560.twist_to_qdot`` starts
+        damping near ``qn``. The shipped problems start at |q5| = 45°, the campaign's random
+        starts at |q5| >= 20°.
         """
         table = self.table(value, "robot")
-        self.keys(table, "robot", (), ("q0", "q0_deg", "tool"))
+        self.keys(
+            table, "robot", (), ("q0", "q0_deg", "tool", "model", "urdf", "frame", "locked_joints")
+        )
+        spec = self.robot_spec(table)
+        tool = self.pose(table["tool"], "robot.tool") if "tool" in table else None
+        try:
+            robot = spec.build(tool)
+        except InvalidArgumentError as exc:
+            key = "robot.frame" if exc.argument == "frame" else "robot.model"
+            if exc.argument == "locked_joints":
+                key = "robot.locked_joints"
+            elif exc.argument == "path":
+                key = "robot.urdf"
+            raise self.fail(key, str(exc)) from exc
+        n = robot.n_joints
         if ("q0" in table) == ("q0_deg" in table):
             both = "q0" in table
             raise self.fail(
@@ -435,31 +475,65 @@ class _Reader:
             )
         if "q0" in table:
             key = "robot.q0"
-            q0 = self.vector(table["q0"], key, 6, "rad")
+            q0 = self.vector(table["q0"], key, n, "rad")
         else:
             key = "robot.q0_deg"
-            q0 = np.deg2rad(self.vector(table["q0_deg"], key, 6, "deg"))
-        robot = Puma560()  # limits and wrist margin do not depend on the tool
+            q0 = np.deg2rad(self.vector(table["q0_deg"], key, n, "deg"))
+        name = "PUMA 560" if spec.is_puma else f"arm ({spec.urdf or spec.model})"
         if not robot.within_limits(q0):
             lower, upper = robot.q_lower, robot.q_upper
             i = int(np.flatnonzero((q0 < lower) | (q0 > upper))[0])
             raise self.fail(
                 f"{key}[{i}]",
                 f"joint {i + 1} at {math.degrees(q0[i]):.6g}° ({q0[i]:.6g} rad) is outside the "
-                f"PUMA 560's limits [{math.degrees(lower[i]):.6g}°, {math.degrees(upper[i]):.6g}°]"
+                f"{name}'s limits [{math.degrees(lower[i]):.6g}°, {math.degrees(upper[i]):.6g}°]"
                 f" = [{lower[i]:.6g}, {upper[i]:.6g}] rad",
             )
-        margin = robot.wrist_singularity_margin(q0)  # |sin q5|
-        min_margin = math.sin(math.radians(5.0))
-        if margin < min_margin:
+        if isinstance(robot, Puma560):
+            margin = robot.wrist_singularity_margin(q0)  # |sin q5|
+            min_margin = math.sin(math.radians(5.0))
+            if margin < min_margin:
+                raise self.fail(
+                    f"{key}[4]",
+                    f"q5 = {math.degrees(q0[4]):.6g}° ({q0[4]:.6g} rad) is too close to the wrist"
+                    f" singularity (q5 = 0: the axes of joints 4 and 6 align): |sin q5| = "
+                    f"{margin:.3g} < sin 5° = {min_margin:.3g}; start with 5° <= |q5| <= 100°",
+                )
+        sigma_min = float(robot.singular_values(q0)[-1])
+        if sigma_min < robot.damping_threshold:
             raise self.fail(
-                f"{key}[4]",
-                f"q5 = {math.degrees(q0[4]):.6g}° ({q0[4]:.6g} rad) is too close to the wrist "
-                f"singularity (q5 = 0: the axes of joints 4 and 6 align): |sin q5| = "
-                f"{margin:.3g} < sin 5° = {min_margin:.3g}; start with 5° <= |q5| <= 100°",
+                key,
+                f"is too close to a singularity of the {name}: the scaled Jacobian's smallest "
+                f"singular value is {sigma_min:.3g} < {robot.damping_threshold:g}, where the "
+                "arm starts damping and could not follow the planned twist exactly",
             )
-        tool = self.pose(table["tool"], "robot.tool") if "tool" in table else None
-        return q0, tool
+        return q0, tool, spec
+
+    def robot_spec(self, table: Mapping[str, Any]) -> RobotSpec:
+        """The arm named by the ``robot`` table."""
+        model = self.string(table.get("model", "puma560"), "robot.model")
+        urdf = None
+        if "urdf" in table:
+            urdf_path = self.string(table["urdf"], "robot.urdf")
+            base = os.path.dirname(self.source) if self.source != _PYTHON_SOURCE else ""
+            urdf = os.path.join(base, urdf_path)
+            if not os.path.isfile(urdf):
+                raise self.fail("robot.urdf", f"no such file {urdf!r}")
+        elif model != "puma560" and model not in KNOWN_ROBOTS and "frame" not in table:
+            raise self.fail(
+                "robot.model",
+                f"unknown robot {model!r}: use 'puma560', one of {sorted(KNOWN_ROBOTS)} "
+                "(example-robot-data), another example-robot-data name with `frame`, or `urdf`",
+            )
+        frame = self.string(table["frame"], "robot.frame") if "frame" in table else None
+        locked = None
+        if "locked_joints" in table:
+            joints = self.table(table["locked_joints"], "robot.locked_joints")
+            locked = tuple(
+                (str(name), self.number(angle, f"robot.locked_joints.{name}", "rad or m"))
+                for name, angle in joints.items()
+            )
+        return RobotSpec(model, urdf, frame, locked)
 
     def goal(self, value: Any) -> pin.SE3:
         table = self.table(value, "goal")

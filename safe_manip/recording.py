@@ -12,27 +12,32 @@ D = diag(1, 1, 1, α, α, α, 1), that the solvers of :mod:`safe_manip.planning.
 the backends; that form is recomputed from the stored α by
 :func:`~safe_manip.planning.solvers.scaled_qp`.
 
-**File format (version 1).** A plain ``.npz`` (a zip of ``.npy`` members, read with
+**File format (version 2).** A plain ``.npz`` (a zip of ``.npy`` members, read with
 ``allow_pickle=False``), one array per field with the ticks stacked along the first axis:
 
-=================  ===============  ==========================================================
-array              shape            meaning
-=================  ===============  ==========================================================
-``format``         ()               ``"safe_manip.ticks"``
-``version``        ()               ``1``
-``kind``           ()               ``"tick"`` (TickQP, with the extras) or ``"problem"``
-``metadata``       ()               JSON object (str): provenance, free form
+=================  =================  ==========================================================
+array              shape              meaning
+=================  =================  ==========================================================
+``format``         ()                 ``"safe_manip.ticks"``
+``version``        ()                 ``2`` (``1`` still loads)
+``kind``           ()                 ``"tick"`` (TickQP, with the extras) or ``"problem"``
+``metadata``       ()                 JSON object (str): provenance, free form
 ``P``, ``q``       (N, n, n), (N, n)  cost
-``G``, ``h``       (N, m, n), (N, m)  inequalities (optional: absent for every tick or none)
-``A``, ``b``       (N, p, n), (N, p)  equalities (optional, as ``G``, ``h``)
-``lb``, ``ub``     (N, n)           bounds (optional; may hold ±inf)
-=================  ===============  ==========================================================
+``G``, ``h``       (N, m, n), (N, m)  inequalities (``"problem"`` only; optional: absent for
+                                      every tick or none)
+``A``, ``b``       (N, p, n), (N, p)  equalities (``"problem"`` only; optional, as ``G``, ``h``)
+``lb``, ``ub``     (N, n)             bounds (optional; may hold ±inf)
+=================  =================  ==========================================================
 
-With ``kind == "tick"`` (n = 7) the file also holds the :class:`TickQP` extras: ``alpha`` (N,),
-``pose_error`` (N, 6), ``wrench`` (N, 6), ``wrench_limit`` (N,), ``limit_value`` (N,),
-``limit_row`` (N, 6), ``wrench_rate`` (N, 6, 6) = Γ₆K̂dt, ``trust`` (N,), ``gamma`` (N,). With
-``wrench`` and ``wrench_rate`` the predicted weighted wrench after the tick is
-Γ₆w⁺ = Γ₆w_e − (Γ₆K̂dt) ξ, which is what an exact (second-order-cone) form of the limit needs.
+With ``kind == "tick"`` (n = 7) the file holds the TickQP's two-sided rows instead of G, h —
+``rows_A`` (N, m, 7), ``rows_lower`` (N, m), ``rows_upper`` (N, m) (±inf allowed: a row that
+cannot bind; its one-sided G, h then differ in size from tick to tick) — and the
+:class:`TickQP` extras: ``alpha`` (N,), ``pose_error`` (N, 6), ``wrench`` (N, 6),
+``wrench_limit`` (N,), ``limit_value`` (N,), ``limit_row`` (N, 6), ``wrench_rate`` (N, 6, 6) =
+Γ₆K̂dt, ``trust`` (N,), ``gamma`` (N,). With ``wrench`` and ``wrench_rate`` the predicted
+weighted wrench after the tick is Γ₆w⁺ = Γ₆w_e − (Γ₆K̂dt) ξ, which is what an exact
+(second-order-cone) form of the limit needs. Version 1 tick files stored G, h (one-sided rows);
+they load as rows with lower bound −inf.
 
 Files are written atomically (temporary file in the same directory, then ``os.replace``) and
 byte-for-byte deterministically (fixed zip timestamps, sorted members), so a regenerated dataset
@@ -53,14 +58,16 @@ import numpy as np
 import qpsolvers
 
 from .exceptions import InvalidArgumentError, SafeManipError
+from .planning.parts import Rows
 from .planning.qp import N_TWIST, N_VARS, TickQP
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "TickFileError", "load_metadata", "load_ticks", "save_ticks"]
 
 #: Value of the ``format`` array of a tick file.
 FORMAT = "safe_manip.ticks"
-#: Version of the layout described in the module docstring.
-FORMAT_VERSION = 1
+#: Version of the layout described in the module docstring (version 1 files still load).
+FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 
 _HEADER = ("format", "version", "kind", "metadata")
 _REQUIRED = ("P", "q")
@@ -78,6 +85,8 @@ _EXTRAS: dict[str, tuple[int, ...]] = {
     "trust": (),
     "gamma": (),
 }
+#: A TickQP's two-sided rows (version 2): the constraint parts' rows stacked.
+_TICK_ROWS = ("rows_A", "rows_lower", "rows_upper")
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed member timestamps: deterministic bytes
 
 
@@ -137,7 +146,8 @@ def _collect(ticks: Sequence[qpsolvers.Problem]) -> dict[str, np.ndarray]:
             "`[t.problem for t in ticks]` to store them all as plain problems",
         )
     arrays = {name: _stack(ticks, name) for name in _REQUIRED}
-    for names in (*_OPTIONAL_PAIRS, *((name,) for name in _OPTIONAL_BOUNDS)):
+    pairs = _OPTIONAL_PAIRS[1:] if n_tick else _OPTIONAL_PAIRS  # a TickQP stores its rows
+    for names in (*pairs, *((name,) for name in _OPTIONAL_BOUNDS)):
         present = [all(getattr(t, name) is not None for t in ticks) for name in names]
         absent = [all(getattr(t, name) is None for t in ticks) for name in names]
         if all(present):
@@ -147,6 +157,14 @@ def _collect(ticks: Sequence[qpsolvers.Problem]) -> dict[str, np.ndarray]:
                 "ticks", f"{' and '.join(names)} must be set in every tick or in none"
             )
     if n_tick:
+        rows = [t.rows for t in ticks]  # type: ignore[attr-defined]
+        for name, values in zip(_TICK_ROWS, zip(*rows, strict=True), strict=True):
+            try:
+                arrays[name] = np.stack(values)
+            except ValueError as exc:
+                raise InvalidArgumentError(
+                    "ticks", f"TickQP.rows must have the same shape in every tick ({exc})"
+                ) from exc
         for name, shape in _EXTRAS.items():
             arrays[name] = np.array([np.asarray(getattr(t, name), dtype=float) for t in ticks])
             if arrays[name].shape[1:] != shape:
@@ -239,9 +257,13 @@ def _read(path: Path) -> dict[str, np.ndarray]:
     if fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != FORMAT:
         raise TickFileError(path, "format", f"must be {FORMAT!r}, got {fmt!r}")
     version = contents["version"]
-    if version.shape != () or version.dtype.kind not in "iu" or int(version) != FORMAT_VERSION:
+    if (
+        version.shape != ()
+        or version.dtype.kind not in "iu"
+        or int(version) not in _READABLE_VERSIONS
+    ):
         raise TickFileError(
-            path, "version", f"unsupported version {version!r} (this reader: {FORMAT_VERSION})"
+            path, "version", f"unsupported version {version!r} (this reader: {_READABLE_VERSIONS})"
         )
     for name in ("kind", "metadata"):
         if contents[name].shape != () or contents[name].dtype.kind != "U":
@@ -262,9 +284,11 @@ def _check_arrays(path: Path, contents: dict[str, np.ndarray]) -> str:
             raise TickFileError(path, missing[0], "missing (its partner array is present)")
         if all(present):
             expected.update(names)
-    if kind == "tick":  # a TickQP has inequalities and bounds, and no equalities
-        expected.update(_EXTRAS, ("G", "h", "lb", "ub"))
-        expected.difference_update(("A", "b"))
+    version = int(contents["version"])
+    if kind == "tick":  # a TickQP has rows and bounds, and no equalities
+        expected.update(_EXTRAS, ("lb", "ub"))
+        expected.update(("G", "h") if version == 1 else _TICK_ROWS)
+        expected.difference_update(("A", "b") if version == 1 else ("A", "b", "G", "h"))
     missing = sorted(expected - contents.keys())
     if missing:
         raise TickFileError(path, missing[0], f"missing (arrays missing: {missing})")
@@ -288,6 +312,10 @@ def _check_arrays(path: Path, contents: dict[str, np.ndarray]) -> str:
         if n != N_VARS:
             raise TickFileError(path, "P", f"a TickQP has {N_VARS} variables, got {P.shape}")
         shapes.update(_EXTRAS)
+        if version > 1:
+            rows_A = contents["rows_A"]
+            m = rows_A.shape[1] if rows_A.ndim == 3 else -1
+            shapes.update(rows_A=(m, n), rows_lower=(m,), rows_upper=(m,))
     for name, shape in shapes.items():
         if name in contents and contents[name].shape != (n_ticks, *shape):
             raise TickFileError(
@@ -298,10 +326,11 @@ def _check_arrays(path: Path, contents: dict[str, np.ndarray]) -> str:
             )
     for name in expected - set(_HEADER):
         values = contents[name]
-        bad = np.isnan(values) if name in _OPTIONAL_BOUNDS else ~np.isfinite(values)
+        infinite_ok = name in _OPTIONAL_BOUNDS or name in ("rows_lower", "rows_upper")
+        bad = np.isnan(values) if infinite_ok else ~np.isfinite(values)
         if bad.any():
             first = int(np.argwhere(bad)[0][0])
-            what = "NaN" if name in _OPTIONAL_BOUNDS else "non-finite values"
+            what = "NaN" if infinite_ok else "non-finite values"
             raise TickFileError(path, name, f"{what} (first in tick {first})")
     return kind
 
@@ -338,16 +367,12 @@ def load_ticks(path: str | os.PathLike[str]) -> list[qpsolvers.Problem]:
                 name: (float(contents[name][i]) if shape == () else contents[name][i].copy())
                 for name, shape in _EXTRAS.items()
             }
+            if "G" in fields:  # version 1: one-sided rows
+                rows = Rows(fields["G"], np.full(len(fields["h"]), -np.inf), fields["h"])
+            else:
+                rows = Rows(*(contents[name][i].copy() for name in _TICK_ROWS))
             ticks.append(
-                TickQP(
-                    fields["P"],
-                    fields["q"],
-                    fields["G"],
-                    fields["h"],
-                    fields["lb"],
-                    fields["ub"],
-                    **extras,
-                )
+                TickQP(fields["P"], fields["q"], rows, fields["lb"], fields["ub"], **extras)
             )
         else:
             ticks.append(qpsolvers.Problem(**fields))

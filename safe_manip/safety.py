@@ -213,9 +213,9 @@ class WrenchBound:
         return room / a.stiffness_bound
 
     def twist_bounds(self, budget: float) -> np.ndarray:
-        """Per-axis bounds on |ξ_i| (6,) [m/s, rad/s] that keep ‖D ξ‖ dt <= ``budget``.
+        """Per-axis bounds on ``|ξ_i|`` (6,) [m/s, rad/s] that keep ‖D ξ‖ dt <= ``budget``.
 
-        A box inside the ball: |[v; Lω]_i| <= budget / (√6 dt), so the QP stays a QP.
+        A box inside the ball: ``|[v; Lω]_i| <= budget / (√6 dt)``, so the QP stays a QP.
         """
         a = self.assumptions
         per_axis = max(budget, 0.0) / (math.sqrt(6.0) * a.dt)

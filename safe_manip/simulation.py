@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 import tempfile
-import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,11 +13,10 @@ import numpy as np
 
 from .estimation import stiffness_error
 from .exceptions import InvalidArgumentError, SafeManipError
-from .manipulator import SafeManipulator, Status, StepResult
+from .loop import ClosedLoop, TickRecord
+from .manipulator import Status
 from .problems import Problem
-from .robot import Puma560
-from .sensing import ForceSensor
-from .spatial import pose_error, rotate_screw, rotate_stiffness, weighted_wrench_norm
+from .spatial import pose_error, weighted_wrench_norm
 
 
 class EpisodeFileError(SafeManipError):
@@ -60,7 +56,7 @@ class Episode:
 
     Attributes:
         t: time (N,) [s].
-        q: joint angles (N, 6) [rad].
+        q: joint angles (N, n) [rad], n joints.
         pose: object pose in the task frame (N, 4, 4).
         wrench: measured wrench (N, 6) (NaN where the sensor dropped out).
         wrench_true: true environment wrench (N, 6) [N, N·m].
@@ -226,10 +222,10 @@ class Episode:
             if not isinstance(value, np.ndarray):  # NpzFile returns a non-.npy member as bytes
                 raise fail(key, "is not a .npy array (corrupt member)")
 
-        # Shape of one tick's entry; None: any size (one force per element).
+        # Shape of one tick's entry; None: any size (one force per element, one angle per joint).
         tick_shapes: dict[str, tuple[int | None, ...]] = {name: () for name in _ARRAYS}
         tick_shapes.update(
-            q=(6,),
+            q=(None,),
             pose=(4, 4),
             wrench=(6,),
             wrench_true=(6,),
@@ -260,6 +256,8 @@ class Episode:
                 s is not None and s != a for s, a in zip(shape, arr.shape[1:], strict=True)
             ):
                 raise fail(name, f"has shape {arr.shape}, expected {expected} (N = {n} ticks)")
+            if name == "q" and arr.shape[1] < 6:
+                raise fail(name, f"has shape {arr.shape}: an arm has >= 6 joints, (N, n >= 6)")
             kind = "U" if name == "status" else "f"
             if arr.dtype.kind != kind:
                 what = "strings (Status values)" if kind == "U" else "floats"
@@ -338,16 +336,74 @@ class Episode:
         return cls(**kwargs)
 
 
-def _progress(done: int, total: int, started: float) -> None:
-    width = 30
-    filled = int(width * done / max(total, 1))
-    rate = done / max(time.perf_counter() - started, 1e-9)
-    sys.stderr.write(
-        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} ticks ({rate:,.0f} ticks/s)"
-    )
-    if done >= total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
+class EpisodeRecorder:
+    """Observer of a :class:`~safe_manip.loop.ClosedLoop` that records an :class:`Episode`.
+
+    Args:
+        record_qp: keep every tick's ``qpsolvers.Problem``.
+    """
+
+    def __init__(self, record_qp: bool = False) -> None:
+        self.record_qp = record_qp
+        self._rows: dict[str, list[Any]] = {name: [] for name in _ARRAYS}
+        self._qps: list[Any] = []
+        self._energy0: float | None = None
+
+    def observe(self, loop: ClosedLoop, record: TickRecord) -> bool:
+        result = record.result
+        if result is None:  # step raised: nothing to record
+            return True
+        c = loop.config
+        energy = float(sum(s.energy for s in record.states))
+        self._energy0 = energy if self._energy0 is None else self._energy0
+        error = pose_error(record.pose_world, loop.goal_world)
+        w_true = record.wrench_true
+        row = self._rows
+        row["t"].append(record.t)
+        row["q"].append(record.q)
+        row["pose"].append(record.pose_task.homogeneous)
+        row["wrench"].append(record.measured)
+        row["wrench_true"].append(w_true)
+        row["element_forces"].append([s.force for s in record.states])
+        row["twist"].append(result.twist)
+        row["status"].append(result.status.value)
+        row["task_error"].append(result.task_error)
+        row["position_error"].append(np.linalg.norm(error[:3]))
+        row["orientation_error"].append(np.linalg.norm(error[3:]))
+        row["energy"].append(energy - self._energy0)
+        row["energy_estimate"].append(loop.manipulator.energy.energy)
+        row["stiffness_estimate"].append(result.stiffness)
+        row["stiffness_true"].append(record.stiffness_true)
+        row["alpha"].append(result.alpha)
+        row["wrench_ratio"].append(weighted_wrench_norm(w_true, c.limit_length) / c.w_max)
+        row["force_ratio"].append(np.linalg.norm(w_true[:3]) / c.w_max)
+        row["solve_time"].append(result.solve_time)
+        row["tick_time"].append(record.tick_time)
+        if self.record_qp and result.problem is not None:
+            self._qps.append(result.problem)
+        return False
+
+    def episode(self, loop: ClosedLoop) -> Episode:
+        """The recorded :class:`Episode`."""
+        n_el = len(loop.problem.environment)
+        arrays: dict[str, np.ndarray] = {}
+        for name, values in self._rows.items():
+            if name == "status":
+                arrays[name] = np.array(values, dtype=str)
+            elif name == "element_forces" and not values:
+                arrays[name] = np.zeros((0, n_el))
+            else:
+                arrays[name] = np.array(values, dtype=float)
+        c = loop.config
+        return Episode(
+            **arrays,
+            name=loop.problem.name,
+            planner=c.planner,
+            solver=c.solver,
+            w_max=c.w_max,
+            qp=self._qps,
+            atlas=loop.manipulator.atlas,
+        )
 
 
 def simulate(
@@ -363,7 +419,7 @@ def simulate(
     stop_at_goal: bool = True,
     latency: int | None = None,
 ) -> Episode:
-    """Run ``problem`` in closed loop: Puma560 + force sensor + spring environment.
+    """Run ``problem`` in closed loop (:class:`~safe_manip.loop.ClosedLoop`) and record it.
 
     Quasi-static, as the paper assumes: each tick the sensor reads the environment's wrench at
     the current pose, the controller steps, and the joints integrate its velocity for ``dt``.
@@ -388,111 +444,16 @@ def simulate(
     if not isinstance(problem, Problem):
         raise InvalidArgumentError("problem", f"must be a Problem, got {type(problem).__name__}")
     config = problem.controller
-    if planner is not None:
-        config = dataclasses.replace(config, planner=planner)
-    if solver is not None:
-        config = dataclasses.replace(config, solver=solver)
-    if estimator is not None:
-        config = dataclasses.replace(config, estimator=estimator)
-    if excitation is not None:
-        config = dataclasses.replace(config, excitation=excitation)
-    robot = Puma560(tool=problem.tool)
-    task_frame = problem.task_frame(robot)
-    task_to_world = task_frame.rotation
-    goal_world = task_frame * problem.goal
-    manip = SafeManipulator(robot, goal_world, config)
-    sensor = ForceSensor(problem.sensor, seed=seed)
-    env = problem.environment
-    n_ticks = max(1, round(problem.duration / config.dt))
-    n_el = len(env)
-
-    rec: dict[str, np.ndarray] = {
-        "t": np.zeros(n_ticks),
-        "q": np.zeros((n_ticks, 6)),
-        "pose": np.zeros((n_ticks, 4, 4)),
-        "wrench": np.zeros((n_ticks, 6)),
-        "wrench_true": np.zeros((n_ticks, 6)),
-        "element_forces": np.zeros((n_ticks, n_el)),
-        "twist": np.zeros((n_ticks, 6)),
-        "task_error": np.zeros(n_ticks),
-        "position_error": np.zeros(n_ticks),
-        "orientation_error": np.zeros(n_ticks),
-        "energy": np.zeros(n_ticks),
-        "energy_estimate": np.zeros(n_ticks),
-        "stiffness_estimate": np.zeros((n_ticks, 6, 6)),
-        "stiffness_true": np.zeros((n_ticks, 6, 6)),
-        "alpha": np.zeros(n_ticks),
-        "wrench_ratio": np.zeros(n_ticks),
-        "force_ratio": np.zeros(n_ticks),
-        "solve_time": np.zeros(n_ticks),
-        "tick_time": np.zeros(n_ticks),
+    overrides = {
+        "planner": planner,
+        "solver": solver,
+        "estimator": estimator,
+        "excitation": excitation,
     }
-    status: list[str] = []
-    qps: list[Any] = []
-    q = np.array(problem.q0, dtype=float)
-    # The joints execute each command `latency` ticks after step() returned it.
-    delay = config.command_latency if latency is None else latency
-    commands: deque[np.ndarray] = deque([np.zeros(6)] * delay)
-    energy0: float | None = None
-    started = time.perf_counter()
-    every = max(1, n_ticks // 100)
-    k = 0
-    for k in range(n_ticks):
-        pose_world = robot.fk(q)
-        pose_task = task_frame.actInv(pose_world)
-        states = env.states(pose_task)
-        w_task, K_task = np.zeros(6), np.zeros((6, 6))
-        for state in states:
-            w_task += state.wrench
-            K_task += state.stiffness
-        w_true = rotate_screw(w_task, task_to_world)
-        measured = sensor.measure(w_true)
-        tick_start = time.perf_counter()
-        result: StepResult = manip.step(q, measured)
-        tick_time = time.perf_counter() - tick_start
-        energy = float(sum(s.energy for s in states))
-        energy0 = energy if energy0 is None else energy0
-        error = pose_error(pose_world, goal_world)
-
-        rec["t"][k] = k * config.dt
-        rec["q"][k] = q
-        rec["pose"][k] = pose_task.homogeneous
-        rec["wrench"][k] = measured
-        rec["wrench_true"][k] = w_true
-        rec["element_forces"][k] = [s.force for s in states]
-        rec["twist"][k] = result.twist
-        rec["task_error"][k] = result.task_error
-        rec["position_error"][k] = np.linalg.norm(error[:3])
-        rec["orientation_error"][k] = np.linalg.norm(error[3:])
-        rec["energy"][k] = energy - energy0
-        rec["energy_estimate"][k] = manip.energy.energy
-        rec["stiffness_estimate"][k] = result.stiffness
-        rec["stiffness_true"][k] = rotate_stiffness(K_task, task_to_world)
-        rec["alpha"][k] = result.alpha
-        rec["wrench_ratio"][k] = weighted_wrench_norm(w_true, config.limit_length) / config.w_max
-        rec["force_ratio"][k] = np.linalg.norm(w_true[:3]) / config.w_max
-        rec["solve_time"][k] = result.solve_time
-        rec["tick_time"][k] = tick_time
-        status.append(result.status.value)
-        if record_qp and result.problem is not None:
-            qps.append(result.problem)
-        if progress and (k % every == 0 or k == n_ticks - 1):
-            _progress(k + 1, n_ticks, started)
-        if stop_at_goal and result.status is Status.GOAL_REACHED:
-            break
-        commands.append(result.qdot)
-        q = q + commands.popleft() * config.dt
-    n = k + 1
-    if progress and n < n_ticks:
-        _progress(n_ticks, n_ticks, started)
-    arrays = {key: value[:n] for key, value in rec.items()}
-    return Episode(
-        **arrays,
-        status=np.array(status, dtype=str),
-        name=problem.name,
-        planner=config.planner,
-        solver=config.solver,
-        w_max=config.w_max,
-        qp=qps,
-        atlas=manip.atlas,
-    )
+    changes: dict[str, Any] = {key: value for key, value in overrides.items() if value}
+    if changes:
+        config = dataclasses.replace(config, **changes)
+    loop = ClosedLoop(problem, config=config, seed=seed, latency=latency)
+    recorder = EpisodeRecorder(record_qp)
+    loop.run([recorder], stop_at_goal=stop_at_goal, progress=progress)
+    return recorder.episode(loop)

@@ -165,7 +165,7 @@ EPISODE_CASES = [
     pytest.param(_replace("wrench", lambda a: a[:, :2]), "wrench", "shape", id="(N, 2) wrench"),
     pytest.param(_replace("wrench_true", lambda a: a[:, :3]), "wrench_true", "shape", id="wt"),
     pytest.param(_replace("twist", lambda a: a[..., None]), "twist", "shape", id="(N, 6, 1)"),
-    pytest.param(_replace("q", lambda a: np.c_[a, a[:, :1]]), "q", "shape", id="(N, 7) q"),
+    pytest.param(_replace("q", lambda a: a[:, :5]), "q", "shape", id="(N, 5) q"),
     pytest.param(_replace("pose", lambda a: a[:, :3]), "pose", "shape", id="(N, 3, 4) pose"),
     pytest.param(
         _replace("stiffness_estimate", lambda a: a[:, 0]), "stiffness_estimate", "shape", id="K̂"

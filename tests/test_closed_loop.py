@@ -192,3 +192,29 @@ def test_cli_run_with_estimator_options_writes_the_estimate_figure(tmp_path, cap
     assert main([*args, "--estimator", "probe", "--excitation", "none"]) == 0
     assert "K estimate error" in capsys.readouterr().out
     assert list(tmp_path.glob("stiffness_error_*.png"))
+
+
+# ---------------------------------------------------------------------------- other arms
+
+
+@pytest.mark.parametrize("name", ["ur5_membrane", "panda_hinge"])
+def test_other_arms_reach_their_goals_within_the_limit(name: str) -> None:
+    """The UR5 (6 joints) and the Panda (7, fingers locked) on the paper's environments, the
+    file defaults (sensor noise, online estimate): the goal is reached, the limit held."""
+    ep = episode(name, setup="file")
+    assert ep.q.shape[1] == (7 if name == "panda_hinge" else 6)
+    assert ep.reached_goal
+    _assert_safe(ep)
+    assert ep.max_wrench_ratio <= 1.0
+
+
+def test_ur5_stops_short_of_an_unreachable_goal() -> None:
+    """The same arm on the triangle's goal B: the environment, not the arm, decides: it stops
+    short and holds at the limit."""
+    ur5 = sm.load_problem("problems/ur5_membrane.toml")
+    b = sm.load_problem("problems/triangle_goal_b.toml")
+    problem = b.replace(robot=ur5.robot, tool=ur5.tool, q0=ur5.q0)
+    ep = sm.simulate(problem)
+    assert not ep.reached_goal
+    _assert_safe(ep)
+    assert ep.wrench_ratio[-500:].min() >= 0.9  # at the limit, holding

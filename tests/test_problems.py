@@ -63,6 +63,8 @@ def test_all_problems_are_shipped() -> None:
         "flexible_hinge",
         "membrane",
         "regions",
+        "ur5_membrane",
+        "panda_hinge",
     }
 
 
@@ -72,7 +74,7 @@ def test_shipped_problem_loads(path: Path) -> None:
     assert problem.name == path.stem
     assert problem.source == str(path)
     assert problem.description
-    assert problem.q0.shape == (6,)
+    assert problem.q0.shape == (problem.make_robot().n_joints,)
     assert not problem.q0.flags.writeable
     assert 0.0 < problem.duration <= 5.0  # keep closed-loop runs cheap
     assert problem.controller.dt == 1e-3
@@ -115,7 +117,9 @@ def test_start_configuration_is_well_conditioned(path: Path) -> None:
     q0 = problem.q0
     assert robot.within_limits(q0)
     assert not robot.is_singular(q0)
-    assert abs(math.sin(q0[4])) > 0.2  # away from the wrist singularity
+    if isinstance(robot, Puma560):
+        assert abs(math.sin(q0[4])) > 0.2  # away from the wrist singularity
+    assert robot.singular_values(q0)[-1] > 4 * robot.damping_threshold
     assert robot.condition_number(q0) < 20.0
 
 
@@ -138,10 +142,12 @@ def test_straight_path_is_kinematically_feasible(path: Path) -> None:
             )
             if np.linalg.norm(error) < 1e-10:
                 break
-            q = q + np.linalg.solve(robot.jacobian(q), error)
+            q = q + np.linalg.lstsq(robot.jacobian(q), error, rcond=None)[0]  # least norm
         assert np.linalg.norm(error) < 1e-8
         assert robot.within_limits(q)
-        assert abs(math.sin(q[4])) > 0.2
+        assert robot.singular_values(q)[-1] > 2 * robot.damping_threshold  # never damped
+        if isinstance(robot, Puma560):
+            assert abs(math.sin(q[4])) > 0.2
 
 
 def test_task_frame_and_goal_in_world() -> None:

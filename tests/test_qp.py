@@ -149,22 +149,6 @@ def test_fast_path_matches_reference_on_recorded_ticks(recorded_ticks):
     assert worst <= 1e-6
 
 
-def test_fast_path_without_the_compiled_shortcut_gives_the_same_answers(
-    recorded_ticks, monkeypatch
-):
-    """The workspace calls osqp's compiled solver directly when it exposes it (osqp 1.x); the
-    public-wrapper fallback, used otherwise, must give the very same answers."""
-    import safe_manip.planning.solvers as solvers
-
-    workspace = OsqpWorkspace()
-    direct = [workspace.solve(tick).twist for tick in recorded_ticks]
-    monkeypatch.setattr(solvers, "_compiled", lambda solver: None)
-    workspace = OsqpWorkspace()
-    wrapped = [workspace.solve(tick).twist for tick in recorded_ticks]
-    assert workspace._compiled is None
-    assert np.array_equal(np.array(direct), np.array(wrapped))
-
-
 def test_solutions_satisfy_the_constraints_to_1e6(recorded_ticks):
     workspace = OsqpWorkspace()
     at_limit = 0

@@ -13,6 +13,7 @@ from conftest import random_pose
 
 from safe_manip import ControllerConfig, InvalidArgumentError, SafeManipError, TickQP, build_qp
 from safe_manip.planning import solve_reference
+from safe_manip.planning.parts import Rows
 from safe_manip.recording import (
     FORMAT,
     FORMAT_VERSION,
@@ -255,7 +256,9 @@ def test_pickled_object_array_is_refused(good_file: Path) -> None:
     _assert_error(_rewrite(good_file, contents), "", "not a readable .npz")
 
 
-@pytest.mark.parametrize("name", ["q", "h", "lb", "wrench_rate", "alpha", "G", "ub"])
+@pytest.mark.parametrize(
+    "name", ["q", "rows_upper", "lb", "wrench_rate", "alpha", "rows_A", "rows_lower", "ub"]
+)
 def test_missing_array(good_file: Path, name: str) -> None:
     contents = _contents(good_file)
     del contents[name]
@@ -281,8 +284,8 @@ def test_unexpected_array(good_file: Path) -> None:
     [
         ("q", (5, 6)),
         ("q", (4, 7)),
-        ("G", (5, 13, 6)),
-        ("h", (5, 12)),
+        ("rows_A", (5, 7, 6)),
+        ("rows_upper", (5, 6)),
         ("lb", (5,)),
         ("wrench_rate", (5, 6)),
         ("alpha", (5, 1)),
@@ -309,11 +312,11 @@ def test_p_not_square(good_file: Path) -> None:
 
 def test_wrong_dtype(good_file: Path) -> None:
     contents = _contents(good_file)
-    contents["h"] = contents["h"].astype(int)
-    _assert_error(_rewrite(good_file, contents), "h", "floats")
+    contents["rows_upper"] = contents["rows_upper"].astype(int)
+    _assert_error(_rewrite(good_file, contents), "rows_upper", "floats")
 
 
-@pytest.mark.parametrize(("name", "value"), [("h", np.nan), ("P", np.inf), ("lb", np.nan)])
+@pytest.mark.parametrize(("name", "value"), [("rows_upper", np.nan), ("P", np.inf), ("lb", np.nan)])
 def test_non_finite_values(good_file: Path, name: str, value: float) -> None:
     contents = _contents(good_file)
     contents[name] = contents[name].copy()
@@ -363,7 +366,7 @@ def test_shipped_dataset_is_valid() -> None:
     problems = sorted(p.stem for p in (ROOT / "problems").glob("*.toml"))
     files = sorted((ROOT / "data" / "ticks").glob("*.npz"))
     assert [f.stem for f in files] == problems, "regenerate: python scripts/record_ticks.py"
-    assert sum(f.stat().st_size for f in files) < 2e6
+    assert sum(f.stat().st_size for f in files) < 3e6  # 8 problems × ~270 kB
     for path in files:
         ticks = load_ticks(path)
         meta = load_metadata(path)
@@ -371,3 +374,40 @@ def test_shipped_dataset_is_valid() -> None:
         assert meta["generator"] == "scripts/record_ticks.py"
         assert len(ticks) == len(meta["qp_index"]) <= meta["qp_ticks"]
         assert all(isinstance(t, TickQP) for t in ticks)
+
+
+def test_version_1_tick_files_still_load(good_file: Path) -> None:
+    """Version 1 stored a TickQP's rows one-sided (G, h): such a file loads as rows with lower
+    bound −inf, and the tick's one-sided form is the stored one."""
+    contents = _contents(good_file)
+    ticks = load_ticks(good_file)
+    G = np.stack([t.G for t in ticks])
+    h = np.stack([t.h for t in ticks])
+    for name in ("rows_A", "rows_lower", "rows_upper"):
+        del contents[name]
+    contents.update(G=G, h=h, version=np.array(1))
+    old = load_ticks(_rewrite(good_file, contents))
+    for tick, original in zip(old, ticks, strict=True):
+        assert isinstance(tick, TickQP)
+        assert np.all(tick.rows.lower == -np.inf)
+        np.testing.assert_array_equal(tick.G, original.G)
+        np.testing.assert_array_equal(tick.h, original.h)
+        x = solve_reference(original).twist
+        assert tick.safe_scale(x) == pytest.approx(original.safe_scale(x), abs=1e-12)
+
+
+def test_rows_with_infinite_bounds_round_trip(tmp_path: Path, ticks: list[TickQP]) -> None:
+    """A row that cannot bind has ±inf bounds; the file keeps them and G, h leave it out."""
+    tick = ticks[0]
+    A, lower, upper = tick.rows
+    free = TickQP(
+        tick.P,
+        tick.q,
+        Rows(np.vstack([A, np.ones((1, 7))]), np.append(lower, -np.inf), np.append(upper, np.inf)),
+        tick.lb,
+        tick.ub,
+        **{name: getattr(tick, name) for name in EXTRAS},
+    )
+    (loaded,) = load_ticks(save_ticks([free], tmp_path / "free.npz"))
+    np.testing.assert_array_equal(loaded.rows.upper, free.rows.upper)
+    assert loaded.G.shape == tick.G.shape  # the free row is not a one-sided row

@@ -9,6 +9,7 @@ one).
 from __future__ import annotations
 
 import inspect
+import zlib
 
 import numpy as np
 import pinocchio as pin
@@ -373,7 +374,8 @@ SLOW_CASES = [
 
 def _run_estimate_fault(name: str, fault: str, sensor: str) -> None:
     problem = _with_sensor(sm.load_problem(f"problems/{name}.toml"), sensor)
-    rng = np.random.default_rng(abs(hash((name, fault))) % 2**32)
+    # a seed that does not depend on PYTHONHASHSEED (str hashes are salted per process)
+    rng = np.random.default_rng(zlib.crc32(f"{name}/{fault}".encode()))
     estimator = ESTIMATE_FAULTS[fault](make_estimator(problem.controller), rng)
     _check(closed_loop(problem, estimator=estimator))
 

@@ -13,8 +13,14 @@ import numpy as np
 import pinocchio as pin
 
 from ..config import ControllerConfig
-from ..spatial import apply_twist, pose_error, stiffness_alpha, weighted_wrench_norm
-from .qp import DEFAULT_ALPHA, symmetric_psd_part, task_weights
+from ..spatial import (
+    apply_twist,
+    pose_error,
+    stiffness_alpha,
+    symmetric_psd_part,
+    weighted_wrench_norm,
+)
+from .qp import DEFAULT_ALPHA, task_weights
 
 #: Step of the numerical gradient [m or rad].
 GRADIENT_STEP = 1e-6

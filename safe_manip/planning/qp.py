@@ -35,7 +35,7 @@ wrench — the tangent plane of the norm at w_e:
 
 γ = 1 is the plain limit ‖Γ₆ w⁺‖ <= w_lim. The tangent half-space contains the ball, so alone it
 would let ‖Γ₆ w⁺‖ exceed w_lim by the second-order term ‖P⊥ Γ₆ K̂ δ‖² / (2‖Γ₆ w_e‖). A
-trust region on the predicted wrench change, |Γ₆ K̂ ξ dt|_i <= Δ_w per component, bounds that
+trust region on the predicted wrench change, ``|Γ₆ K̂ ξ dt|_i <= Δ_w`` per component, bounds that
 term by 3Δ_w²/‖Γ₆ w_e‖ (≈ 5e-3 N at the defaults) and keeps every step inside the region where
 the linear model is valid. Because each tick re-linearises about the *measured* wrench, model
 errors do not accumulate. This row lets a good estimate drive the robot along the limit at
@@ -48,48 +48,73 @@ bounds alone it gives a motion budget per tick, which enters here as bounds on t
 when the measured wrench is already above the limit; the exact ℓ1 penalty ρ·s makes the tick
 reduce the wrench as fast as the trust region allows instead of failing.
 
-**Speed bounds** |v_i| <= v_max, |ω_i| <= ω_max are box bounds on ξ. The Newton step's
+**Speed bounds** ``|v_i| <= v_max``, ``|ω_i| <= ω_max`` are box bounds on ξ. The Newton step's
 twist is scaled as a whole to fit them (not clipped per axis), so the gripper moves along a
 straight line in pose space.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 import pinocchio as pin
 import qpsolvers
 
 from ..config import ControllerConfig
-from ..spatial import pose_error, stiffness_alpha
+from ..spatial import pose_error, stiffness_alpha, symmetric_psd_part
+from .parts import (
+    N_TWIST,
+    N_VARS,
+    ElasticEnergy,
+    JointLimits,
+    ObjectiveTerm,
+    PoseTask,
+    QPConstraint,
+    Rows,
+    TickState,
+    WrenchLimit,
+    WrenchTrustRegion,
+    task_weights,
+)
 
-N_TWIST = 6
-N_VARS = 7  # ξ (6) + slack (1)
-N_ROWS = 1 + N_TWIST  # wrench limit + wrench-change trust region (two-sided in OSQP form)
+__all__ = [
+    "DEFAULT_ALPHA",
+    "N_TWIST",
+    "N_VARS",
+    "TickQP",
+    "build_qp",
+    "default_constraints",
+    "default_objectives",
+    "one_sided",
+    "symmetric_psd_part",
+    "task_weights",
+]
 
 #: Fallback α [m/rad] when the estimate has no translational or rotational stiffness.
 DEFAULT_ALPHA = 0.05
 
 
-def symmetric_psd_part(K: np.ndarray) -> np.ndarray:
-    """K_s: the symmetric part of K with negative eigenvalues clipped to zero (6, 6)."""
-    sym = 0.5 * (K + K.T)
-    values, vectors = np.linalg.eigh(sym)
-    return (vectors * np.maximum(values, 0.0)) @ vectors.T  # = np.clip(values, 0, None)
-
-
-def task_weights(alpha: float) -> np.ndarray:
-    """Diagonal of W = diag(1, 1, 1, α, α, α): orientation errors as lengths (Eq. 6)."""
-    return np.array([1.0, 1.0, 1.0, alpha, alpha, alpha])
+def one_sided(A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``lower <= A x <= upper`` as ``G x <= h``: the finite upper rows, then the finite lower
+    rows negated (rows without a finite bound are left out)."""
+    up = np.isfinite(upper)
+    low = np.isfinite(lower)
+    return np.vstack([A[up], -A[low]]), np.concatenate([upper[up], -lower[low]])
 
 
 class TickQP(qpsolvers.Problem):
     """One tick's QP: a ``qpsolvers.Problem`` that also carries what it was built from.
 
-    Minimise ½xᵀPx + qᵀx subject to Gx <= h and lb <= x <= ub over x = [ξ; s]. Being a
-    ``qpsolvers.Problem``, it can be re-solved with any backend:
+    Minimise ½xᵀPx + qᵀx subject to ``rows.lower <= rows.A x <= rows.upper`` and
+    lb <= x <= ub over x = [ξ; s]; ``G``, ``h`` are the same rows one-sided
+    (:func:`one_sided`). Being a ``qpsolvers.Problem``, it can be re-solved with any backend:
     ``qpsolvers.solve_problem(tick, solver="clarabel")``.
 
     Attributes:
+        rows: the stacked two-sided rows of every constraint part (:class:`Rows`).
+        part_rows: the rows of each part, by its name (slices into ``rows``).
         alpha: α used for the weights [m/rad].
         pose_error: e (6,) [m, rad].
         wrench: measured w_e (6,).
@@ -110,8 +135,7 @@ class TickQP(qpsolvers.Problem):
         self,
         P: np.ndarray,
         q: np.ndarray,
-        G: np.ndarray,
-        h: np.ndarray,
+        rows: Rows,
         lb: np.ndarray,
         ub: np.ndarray,
         *,
@@ -124,8 +148,13 @@ class TickQP(qpsolvers.Problem):
         wrench_rate: np.ndarray,
         trust: float,
         gamma: float,
+        part_rows: dict[str, slice] | None = None,
     ) -> None:
+        rows = Rows(*(np.asarray(a, dtype=float) for a in rows))
+        G, h = one_sided(*rows)
         super().__init__(P, q, G, h, lb=lb, ub=ub)
+        self.rows = rows
+        self.part_rows = {} if part_rows is None else dict(part_rows)
         self.alpha = alpha
         self.pose_error = pose_error
         self.wrench = wrench
@@ -149,6 +178,11 @@ class TickQP(qpsolvers.Problem):
     def twist_upper(self) -> np.ndarray:
         return self.ub[:N_TWIST]
 
+    def part(self, name: str) -> Rows:
+        """The rows of the constraint part ``name``."""
+        where = self.part_rows[name]
+        return Rows(self.rows.A[where], self.rows.lower[where], self.rows.upper[where])
+
     def required_slack(self, twist: np.ndarray) -> float:
         """Smallest slack that makes ``twist`` satisfy the wrench-limit row [N]."""
         return max(0.0, float(self.limit_row @ twist) - self.gamma * self.limit_value)
@@ -160,10 +194,9 @@ class TickQP(qpsolvers.Problem):
     def safe_scale(self, twist: np.ndarray, tol: float = 1e-9) -> float:
         """Largest t in [0, 1] such that t·``twist`` is feasible without extra slack.
 
-        Feasible means: inside the speed bounds and the trust region, and the wrench-limit row
-        holds with the slack that ξ = 0 already needs (so a scaled twist never asks for more
-        wrench than standing still). Used to shrink a doubtful solver answer and to re-check
-        the twist the joints actually achieve.
+        Feasible means: inside the box and every part's rows, with the slack that ξ = 0 already
+        needs (so a scaled twist never asks for more wrench than standing still). Used to shrink
+        a doubtful solver answer and to re-check the twist the joints actually achieve.
         """
         if not np.isfinite(twist).all():
             return 0.0
@@ -174,15 +207,29 @@ class TickQP(qpsolvers.Problem):
             t = min(t, float(np.min(self.twist_upper[over] / twist[over])))
         if under.any():
             t = min(t, float(np.min(self.twist_lower[under] / twist[under])))
-        rate = self.wrench_rate @ twist
-        peak = float(np.abs(rate).max())
-        if peak > self.trust + tol:
-            t = min(t, self.trust / peak)
-        demand = float(self.limit_row @ twist)  # predicted growth of ‖Γ₆ w‖ per tick [N]
-        allowance = max(0.0, self.gamma * self.limit_value)
-        if demand > allowance + tol:
-            t = min(t, allowance / demand)
+        A, lower, upper = self.rows
+        demand = A[:, :N_TWIST] @ twist  # row values at t = 1, the slack part apart
+        base = A[:, N_TWIST] * self.required_slack(np.zeros(N_TWIST))
+        high = demand + base > upper + tol
+        low = demand + base < lower - tol
+        if high.any():
+            room = np.maximum(upper[high] - base[high], 0.0)
+            t = min(t, float(np.min(room / demand[high])))
+        if low.any():
+            room = np.minimum(lower[low] - base[low], 0.0)
+            t = min(t, float(np.min(room / demand[low])))
         return max(0.0, t)
+
+
+def default_objectives() -> tuple[ObjectiveTerm, ...]:
+    """The paper's objective terms: the pose task and κ × the elastic energy."""
+    return (PoseTask(), ElasticEnergy())
+
+
+def default_constraints(with_robot: bool = True) -> tuple[QPConstraint, ...]:
+    """The default constraint parts: planning limit, trust region and (with a robot) joints."""
+    parts: tuple[QPConstraint, ...] = (WrenchLimit(), WrenchTrustRegion())
+    return (*parts, JointLimits()) if with_robot else parts
 
 
 def build_qp(
@@ -196,8 +243,14 @@ def build_qp(
     excitation: np.ndarray | None = None,
     speed_scale: float = 1.0,
     twist_limit: np.ndarray | None = None,
+    *,
+    robot: Any = None,
+    q: np.ndarray | None = None,
+    jacobian: np.ndarray | None = None,
+    constraints: Sequence[QPConstraint] | None = None,
+    objectives: Sequence[ObjectiveTerm] | None = None,
 ) -> TickQP:
-    """Build one tick's QP (see the module docstring for the formulation).
+    """Build one tick's QP from its parts (see the module docstring for the formulation).
 
     Args:
         pose: gripper pose in world.
@@ -215,9 +268,15 @@ def build_qp(
             applies to the total twist, so the wrench limit holds with the excitation included.
         speed_scale: fraction in [0, 1] of the speed bounds the twist may use, the excitation
             coming on top; less than 1 while re-identifying K.
-        twist_limit: per-axis bounds on |ξ_i| (6,) [m/s, rad/s] on top of the speed bounds:
+        twist_limit: per-axis bounds on ``|ξ_i|`` (6,) [m/s, rad/s] on top of the speed bounds:
             the safety layer's motion budget (:meth:`~safe_manip.safety.WrenchBound.twist_bounds`),
             which every twist, excitation included, must respect.
+        robot: the arm (:class:`~safe_manip.arm.Arm`), for parts that need it (joint limits).
+        q: (n,) joint angles [rad], with ``robot``.
+        jacobian: (6, n) Jacobian at ``q``, with ``robot``.
+        constraints: the constraint parts (:class:`~safe_manip.planning.parts.QPConstraint`),
+            in row order; default :func:`default_constraints` (joint limits with a robot).
+        objectives: the objective terms; default :func:`default_objectives`.
 
     Returns:
         The tick's :class:`TickQP`.
@@ -227,14 +286,39 @@ def build_qp(
     if not np.isfinite(alpha) or alpha <= 0.0:
         alpha = DEFAULT_ALPHA
     dt = config.dt
-    weights = task_weights(alpha)
-    error = pose_error(pose, goal)
     K_s = symmetric_psd_part(stiffness) if stiffness_psd is None else stiffness_psd
+    wrench = np.asarray(wrench, dtype=float)
 
-    # Objective, in ξ after dividing by dt²: ½ ξᵀ H ξ + (c/dt) gᵀ ξ + ρ s.
-    hessian = 2.0 * np.diag(weights**2) + config.kappa * K_s
-    hessian += config.regularization * np.eye(N_TWIST)
-    gradient = -2.0 * weights**2 * error - config.kappa * wrench
+    # The box: speed bounds, within the safety layer's budget. Below full speed it shrinks too
+    # (around the excitation): recovering from above the limit with a K̂ known to be wrong must
+    # be slow as well.
+    v, w = config.max_linear_speed, config.max_angular_speed
+    bound = np.array([v, v, v, w, w, w])
+    if twist_limit is not None:
+        bound = np.minimum(bound, twist_limit)
+    shift = np.zeros(N_TWIST) if excitation is None else np.asarray(excitation, dtype=float)
+    box = np.minimum(bound, speed_scale * bound + np.abs(shift)) if speed_scale < 1.0 else bound
+    state = TickState(
+        pose,
+        goal,
+        wrench,
+        stiffness,
+        K_s,
+        config,
+        float(alpha),
+        pose_error(pose, goal),
+        box,
+        robot,
+        q,
+        jacobian,
+    )
+
+    # Objective, in ξ after dividing by dt²: ½ ξᵀ H ξ + (c/dt) gᵀ ξ + ρ s, H and g the sums of
+    # the terms' quadratic models.
+    terms = [term.objective(state) for term in (objectives or default_objectives())]
+    hessian = sum((term.H for term in terms[1:]), terms[0].H)
+    hessian = hessian + config.regularization * np.eye(N_TWIST)
+    gradient = sum((term.g for term in terms[1:]), terms[0].g)
     step = min(1.0, config.task_gain * dt)
     P = np.zeros((N_VARS, N_VARS))
     P[:N_TWIST, :N_TWIST] = 0.5 * (hessian + hessian.T)
@@ -245,61 +329,47 @@ def build_qp(
     # the speed bounds (less the excitation's share) rather than clipped per axis by the
     # solver: the gripper then moves straight in pose space, translation and rotation in step,
     # whatever bound binds — and stays on that line when it stops and resumes.
-    v, w = config.max_linear_speed, config.max_angular_speed
-    bound = np.array([v, v, v, w, w, w])
-    if twist_limit is not None:
-        bound = np.minimum(bound, twist_limit)
-    shift = np.zeros(N_TWIST) if excitation is None else np.asarray(excitation, dtype=float)
     nominal = -(step / dt) * np.linalg.solve(P[:N_TWIST, :N_TWIST], gradient)
     # (just inside the box, so that the bound is not degenerate-active at the optimum)
     room = np.clip(bound - np.abs(shift), 0.0, speed_scale * bound) * (1.0 - 1e-3)
     peak = np.abs(nominal)
     scale = float(np.min(room[peak > 0] / peak[peak > 0], initial=1.0))
     target = min(1.0, scale) * nominal + shift
-    q = np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
+    q_cost = np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
 
-    # Planning limit: tangent plane of ‖Γ w‖ at the measured wrench, in the limit's fixed
-    # metric (or, to reproduce the paper, its Γ₆ with α̂).
-    length = alpha if config.planning_metric == "paper" else config.limit_length
-    gamma_w = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
-    weighted = gamma_w * wrench
-    norm = float(np.linalg.norm(weighted))
-    w_lim = (1.0 - config.safety_margin) * config.w_max
-    limit_value = w_lim - norm
-    normal = weighted / max(norm, 1e-9 * config.w_max)
-    rate = (gamma_w[:, None] * stiffness) * dt  # Γ₆ K̂ dt
-    limit_row = -(normal @ rate)
-    gamma = 1.0 if config.barrier_gamma is None else config.barrier_gamma
-    trust = config.wrench_trust_region
+    # The constraint parts, stacked in order.
+    parts = default_constraints(robot is not None) if constraints is None else constraints
+    blocks: list[Rows] = []
+    part_rows: dict[str, slice] = {}
+    start = 0
+    for part in parts:
+        block = part.rows(state)
+        blocks.append(block)
+        part_rows[part.name] = slice(start, start + block.A.shape[0])
+        start += block.A.shape[0]
+    rows = Rows(
+        np.vstack([b.A for b in blocks]) if blocks else np.zeros((0, N_VARS)),
+        np.concatenate([b.lower for b in blocks]) if blocks else np.zeros(0),
+        np.concatenate([b.upper for b in blocks]) if blocks else np.zeros(0),
+    )
 
-    G = np.zeros((1 + 2 * N_TWIST, N_VARS))
-    h = np.zeros(1 + 2 * N_TWIST)
-    G[0, :N_TWIST] = limit_row
-    G[0, N_TWIST] = -1.0
-    h[0] = gamma * limit_value
-    G[1 : 1 + N_TWIST, :N_TWIST] = rate
-    G[1 + N_TWIST :, :N_TWIST] = -rate
-    h[1:] = trust
-
-    # Below full speed the box shrinks too (around the excitation): recovering from above the
-    # limit with a K̂ known to be wrong must be slow as well.
-    box = np.minimum(bound, speed_scale * bound + np.abs(shift)) if speed_scale < 1.0 else bound
+    limit = state.limit
     ub = np.append(box, np.inf)
     lb = np.append(-box, 0.0)
     return TickQP(
         P,
-        q,
-        G,
-        h,
+        q_cost,
+        rows,
         lb,
         ub,
         alpha=float(alpha),
-        pose_error=error,
-        wrench=np.asarray(wrench, dtype=float),
-        wrench_limit=w_lim,
-        limit_value=limit_value,
-        limit_row=limit_row,
-        wrench_rate=rate,
-        trust=trust,
-        gamma=gamma,
+        pose_error=state.pose_error,
+        wrench=wrench,
+        wrench_limit=state.wrench_limit,
+        limit_value=limit.limit_value,
+        limit_row=limit.row,
+        wrench_rate=limit.rate,
+        trust=config.wrench_trust_region,
+        gamma=limit.gamma,
+        part_rows=part_rows,
     )

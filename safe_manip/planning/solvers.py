@@ -11,8 +11,9 @@ from __future__ import annotations
 import enum
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 import qpsolvers
@@ -20,7 +21,7 @@ import scipy.sparse as sp
 from qpsolvers.warnings import SparseConversionWarning
 
 from ..exceptions import InvalidArgumentError
-from .qp import N_TWIST, N_VARS, TickQP
+from .qp import N_TWIST, N_VARS, TickQP, one_sided
 
 try:  # OSQP is a runtime dependency, but keep the failure actionable.
     import osqp as _osqp
@@ -92,9 +93,11 @@ class SolveOutcome:
 
 
 def constraint_violation(tick: TickQP, x: np.ndarray) -> float:
-    """Largest violation of Gx <= h and lb <= x <= ub (0 if feasible)."""
+    """Largest violation of the rows (lower <= Ax <= upper) and lb <= x <= ub (0 if feasible)."""
+    A, row_lower, row_upper = tick.rows
+    values = A @ x
     # ndarray.max rather than np.max: the same reduction without the dispatch (~1 µs each).
-    rows = float((tick.G @ x - tick.h).max())
+    rows = float(np.maximum(values - row_upper, row_lower - values).max(initial=0.0))
     lower = float((tick.lb - x).max())
     upper = float((x[:N_TWIST] - tick.ub[:N_TWIST]).max())
     return max(0.0, rows, lower, upper)
@@ -151,26 +154,43 @@ def variable_scale(tick: TickQP) -> np.ndarray:
 
 
 class ScaledQP(NamedTuple):
-    """The tick QP in y = D x (arrays as in ``qpsolvers.Problem``) and the scale d (7,)."""
+    """The tick QP in y = D x and the scale d (7,).
+
+    ``A``, ``lower``, ``upper`` are the two-sided rows; :attr:`G`, :attr:`h` the same rows
+    one-sided (:func:`~safe_manip.planning.qp.one_sided`).
+    """
 
     P: np.ndarray
     q: np.ndarray
-    G: np.ndarray
-    h: np.ndarray
+    A: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
     lb: np.ndarray
     ub: np.ndarray
     d: np.ndarray
+
+    @property
+    def G(self) -> np.ndarray:  # noqa: N802 - qpsolvers' name
+        """The rows one-sided, as ``qpsolvers.Problem`` takes them (with :attr:`h`)."""
+        return one_sided(self.A, self.lower, self.upper)[0]
+
+    @property
+    def h(self) -> np.ndarray:
+        """Right-hand side of :attr:`G`."""
+        return one_sided(self.A, self.lower, self.upper)[1]
 
 
 def scaled_qp(tick: TickQP) -> ScaledQP:
     """The tick QP in the scaled variable y = D x (see :func:`variable_scale`)."""
     d = variable_scale(tick)
     inv = 1.0 / d
+    A, lower, upper = tick.rows
     return ScaledQP(
         tick.P * (inv[:, None] * inv),  # np.outer(inv, inv)
         tick.q * inv,
-        tick.G * inv,
-        tick.h,
+        A * inv,
+        lower,
+        upper,
         tick.lb * d,
         tick.ub * d,
         d,
@@ -202,31 +222,15 @@ def solve_reference(tick: TickQP, solver: str = "osqp", **settings: Any) -> Solv
             warnings.simplefilter("ignore", SparseConversionWarning)
             warnings.simplefilter("ignore", PendingDeprecationWarning)  # osqp's raise_error
             scaled = scaled_qp(tick)
-            problem = qpsolvers.Problem(*scaled[:4], lb=scaled.lb, ub=scaled.ub)
+            problem = qpsolvers.Problem(
+                scaled.P, scaled.q, scaled.G, scaled.h, lb=scaled.lb, ub=scaled.ub
+            )
             solution = qpsolvers.solve_problem(problem, solver=solver, **options)
     except Exception as exc:  # a backend crash must not reach the control loop
         return _finish(tick, None, time.perf_counter() - start, f"{solver} raised {exc!r}")
     elapsed = time.perf_counter() - start
     x = solution.x / scaled.d if solution.found and solution.x is not None else None
     return _finish(tick, x, elapsed, "" if solution.found else f"{solver} found no solution")
-
-
-def _compiled(solver: Any) -> Any:
-    """The compiled solver inside an ``osqp.OSQP`` (osqp 1.x keeps it as ``_solver``), or None.
-
-    ``osqp.OSQP.update`` and ``solve`` wrap it in per-call bookkeeping (constants looked up by
-    name, a namespace copy of every info field, a cache for derivatives) that costs ~20 µs per
-    tick, as much as the ADMM iterations of an easy tick. The workspace makes the same calls on
-    the compiled solver directly, with the same arguments, when it exposes them; otherwise it
-    goes through the public wrapper.
-    """
-    ext = getattr(solver, "_solver", None)
-    calls = ("update_data_vec", "update_data_mat", "solve")
-    if ext is None or not all(callable(getattr(ext, name, None)) for name in calls):
-        return None
-    if not (hasattr(ext, "info") and hasattr(ext, "solution")):
-        return None
-    return ext
 
 
 def _dense_csc(shape: tuple[int, int], upper: bool = False) -> sp.csc_matrix:
@@ -249,9 +253,14 @@ def _dense_csc(shape: tuple[int, int], upper: bool = False) -> sp.csc_matrix:
 class OsqpWorkspace:
     """Persistent OSQP workspace for the tick QP: set up once, updated every tick.
 
-    The problem is sent to OSQP as l <= Ax <= u with A = [a, −1; Γ₆K̂dt, 0; I] (the
-    wrench-limit row, the two-sided trust region, the bounds), on dense sparsity patterns so
-    that ``update`` always applies. Each solve warm-starts from the previous one.
+    The problem is sent to OSQP as l <= Ax <= u with A = [the parts' rows; I] (the rows keep
+    their two sides, the identity carries the bounds), on dense sparsity patterns so that the
+    public ``osqp.OSQP.update`` always applies. The pattern is fixed by the number of rows the
+    parts give (each part always gives the same number); a tick with another number sets the
+    workspace up afresh. Each solve warm-starts from the previous one.
+
+    Args:
+        settings: OSQP settings on top of :data:`OSQP_SETTINGS`.
     """
 
     def __init__(self, settings: dict[str, Any] | None = None) -> None:
@@ -259,19 +268,11 @@ class OsqpWorkspace:
             raise InvalidArgumentError("solver", "osqp is not installed (pip install osqp)")
         self.settings = {**OSQP_SETTINGS, **(settings or {})}
         self._solver: Any = None
-        n_rows = 1 + N_TWIST + N_VARS
+        self._n_rows = -1
         self._P = _dense_csc((N_VARS, N_VARS), upper=True)
-        self._A = _dense_csc((n_rows, N_VARS))
         self._P_rows, self._P_cols = self._pattern(self._P)
-        self._l = np.zeros(n_rows)
-        self._u = np.zeros(n_rows)
-        self._q = np.zeros(N_VARS)
         self._scale = np.ones(N_VARS)
-        self._A_dense = np.zeros((n_rows, N_VARS))
-        self._A_dense[1 + N_TWIST :] = np.eye(N_VARS)
         self._last_Px: np.ndarray | None = None
-        self._compiled: Any = None  # see _compiled
-        self._infinity = np.inf  # OSQP_INFTY, read at setup
         self.polished = True  # whether the last answer was polished (exact on its active set)
 
     @staticmethod
@@ -279,21 +280,32 @@ class OsqpWorkspace:
         cols = np.repeat(np.arange(matrix.shape[1]), np.diff(matrix.indptr))
         return matrix.indices.copy(), cols
 
-    def _fill(self, tick: TickQP) -> tuple[np.ndarray, np.ndarray]:
-        """Values of P and A (in pattern order), q, l, u for OSQP, in y = D x."""
+    def _shape(self, n_rows: int) -> None:
+        """Dense patterns for ``n_rows`` rows (plus the bounds); the next solve sets up OSQP."""
+        total = n_rows + N_VARS
+        self._n_rows = n_rows
+        self._A = _dense_csc((total, N_VARS))
+        self._A_dense = np.zeros((total, N_VARS))
+        self._A_dense[n_rows:] = np.eye(N_VARS)
+        self._l = np.zeros(total)
+        self._u = np.zeros(total)
+        self._solver = None
+        self._last_Px = None
+
+    def _fill(self, tick: TickQP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Values of P and A (in pattern order) and q for OSQP, in y = D x; sets l, u."""
         p = scaled_qp(tick)
+        m = p.A.shape[0]
+        if m != self._n_rows:
+            self._shape(m)
         self._scale = p.d
-        self._q = p.q
-        A = self._A_dense
-        A[: 1 + N_TWIST] = p.G[: 1 + N_TWIST]
-        self._l[0] = -np.inf
-        self._u[0] = p.h[0]
-        self._u[1 : 1 + N_TWIST] = p.h[1 : 1 + N_TWIST]
-        self._l[1 : 1 + N_TWIST] = -p.h[1 + N_TWIST :]
-        self._l[1 + N_TWIST :] = p.lb
-        self._u[1 + N_TWIST :] = p.ub
+        self._A_dense[:m] = p.A
+        self._l[:m] = p.lower
+        self._u[:m] = p.upper
+        self._l[m:] = p.lb
+        self._u[m:] = p.ub
         # Dense column-major patterns: the CSC data of A is A in Fortran order.
-        return p.P[self._P_rows, self._P_cols], A.ravel(order="F")
+        return p.P[self._P_rows, self._P_cols], self._A_dense.ravel(order="F"), p.q
 
     def solve(self, tick: TickQP) -> SolveOutcome:
         """Update the workspace with ``tick`` and solve it (warm-started).
@@ -312,23 +324,8 @@ class OsqpWorkspace:
             return retry
         return outcome
 
-    def _update(self, q: np.ndarray, Px: np.ndarray | None, Ax: np.ndarray) -> None:
-        """New q, l, u and matrix values (P only if given), as ``osqp.OSQP.update`` sends them."""
-        if self._compiled is None:
-            if Px is None:
-                self._solver.update(q=q, l=self._l, u=self._u, Ax=Ax)
-            else:
-                self._solver.update(q=q, l=self._l, u=self._u, Px=Px, Ax=Ax)
-            return
-        # osqp.OSQP.update clips the bounds to ±OSQP_INFTY, then makes these two calls.
-        lower = np.maximum(self._l, -self._infinity)
-        upper = np.minimum(self._u, self._infinity)
-        self._compiled.update_data_vec(q=q, l=lower, u=upper)
-        self._compiled.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
-
     def _solve(self, tick: TickQP) -> SolveOutcome:
-        Px, Ax = self._fill(tick)
-        q = self._q
+        Px, Ax, q = self._fill(tick)
         start = time.perf_counter()
         try:
             if self._solver is None:
@@ -336,18 +333,13 @@ class OsqpWorkspace:
                 self._A.data[:] = Ax
                 self._solver = _osqp.OSQP()
                 self._solver.setup(self._P, q, self._A, self._l, self._u, **self.settings)
-                self._compiled = _compiled(self._solver)
-                self._infinity = float(self._solver.constant("OSQP_INFTY"))
+            elif self._last_Px is not None and np.array_equal(Px, self._last_Px):
+                self._solver.update(q=q, l=self._l, u=self._u, Ax=Ax)
             else:
-                same_P = self._last_Px is not None and np.array_equal(Px, self._last_Px)
-                self._update(q, Px=None if same_P else Px, Ax=Ax)
+                self._solver.update(q=q, l=self._l, u=self._u, Px=Px, Ax=Ax)
             self._last_Px = Px
-            if self._compiled is not None:
-                self._compiled.solve()
-                info, x = self._compiled.info, self._compiled.solution.x
-            else:
-                result = self._solver.solve(raise_error=False)
-                info, x = result.info, result.x
+            result = self._solver.solve(raise_error=False)
+            info, x = result.info, result.x
         except Exception as exc:  # never let a backend error reach the control loop
             self._solver = None  # rebuild next tick
             self._last_Px = None
@@ -371,7 +363,8 @@ class DaqpWorkspace:
     hundreds at the wrench limit's degenerate active set (solve ~11 µs against OSQP's ~135 µs
     on the goal-B replay, the same twists to 1e-15). The same variable scaling and the same
     verification and fallbacks as :class:`OsqpWorkspace` apply. Simple bounds go to DAQP as
-    such; of the two-sided trust region only one side is a row, with both bounds.
+    such, and every part's row with both its bounds (rows that cannot bind this tick are left
+    out).
 
     Raises:
         InvalidArgumentError: if daqp is not installed.
@@ -384,9 +377,10 @@ class DaqpWorkspace:
 
     def solve(self, tick: TickQP) -> SolveOutcome:
         p = scaled_qp(tick)
-        rows = np.ascontiguousarray(p.G[: 1 + N_TWIST])  # the limit row, Γ₆K̂dt (upper side)
-        upper = np.concatenate([p.ub, p.h[: 1 + N_TWIST]])
-        lower = np.concatenate([p.lb, [-np.inf], -p.h[1 + N_TWIST :]])
+        finite = np.isfinite(p.lower) | np.isfinite(p.upper)  # rows that bind this tick
+        rows = np.ascontiguousarray(p.A[finite])
+        upper = np.concatenate([p.ub, p.upper[finite]])
+        lower = np.concatenate([p.lb, p.lower[finite]])
         np.clip(upper, -1e30, 1e30, out=upper)  # DAQP takes ±1e30 as "no bound"
         np.clip(lower, -1e30, 1e30, out=lower)
         start = time.perf_counter()
@@ -398,3 +392,58 @@ class DaqpWorkspace:
         if flag < 1:
             return _finish(tick, None, elapsed, f"daqp exit flag {flag}")
         return _finish(tick, np.asarray(x, dtype=float) / p.d, elapsed, "")
+
+
+# ---------------------------------------------------------------------------- the registry
+
+
+@runtime_checkable
+class TickSolver(Protocol):
+    """Anything that solves a tick QP into a verified :class:`SolveOutcome`."""
+
+    def solve(self, tick: TickQP) -> SolveOutcome:
+        """Solve ``tick``; never raise (a failure is ``SolveStatus.FAILED``)."""
+        ...
+
+
+class ReferenceSolver:
+    """Any installed qpsolvers backend through :func:`solve_reference` (set up every tick).
+
+    Args:
+        solver: the backend's name (``qpsolvers.available_solvers``).
+        settings: passed to the backend.
+
+    Raises:
+        InvalidArgumentError: if ``solver`` is not installed.
+    """
+
+    def __init__(self, solver: str = "osqp", **settings: Any) -> None:
+        if solver not in qpsolvers.available_solvers:
+            raise InvalidArgumentError(
+                "solver",
+                f"{solver!r} is not an installed qpsolvers backend; installed: "
+                f"{sorted(qpsolvers.available_solvers)} (pip install qpsolvers[{solver}])",
+            )
+        self.solver = solver
+        self.settings = settings
+
+    def solve(self, tick: TickQP) -> SolveOutcome:
+        return solve_reference(tick, self.solver, **self.settings)
+
+
+#: Fast tick solvers by backend name: persistent workspaces or direct calls.
+FAST_SOLVERS: dict[str, Callable[[], TickSolver]] = {"osqp": OsqpWorkspace}
+if _daqp is not None:
+    FAST_SOLVERS["daqp"] = DaqpWorkspace
+
+
+def make_tick_solver(solver: str, fast_path: bool = True) -> TickSolver:
+    """The tick solver for backend ``solver``: its fast path if it has one (and ``fast_path``),
+    else the qpsolvers reference path.
+
+    Raises:
+        InvalidArgumentError: if ``solver`` is not an installed qpsolvers backend.
+    """
+    if fast_path and solver in FAST_SOLVERS:
+        return FAST_SOLVERS[solver]()
+    return ReferenceSolver(solver)
