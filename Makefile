@@ -1,11 +1,12 @@
-# Two entry points for a fresh clone with only Python 3 installed:
+# Entry points for a fresh clone with only Python 3 installed:
 #   make demo   — create .venv, install, run the main job
-#   make test   — create .venv, install with dev extras, lint, type-check, run the test suite
+#   make test   — create .venv, install with dev extras, lint, type-check, build the docs, run the test suite
+#   make docs   — build the HTML API reference into docs/_build/html (warnings are errors)
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test lint clean
+.PHONY: demo test lint docs clean
 
 $(BIN)/activate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +22,12 @@ lint: $(BIN)/activate
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-test: lint
+# -E: read every page afresh, so that -W also fails on warnings of pages that did not change.
+docs: $(BIN)/activate
+	$(BIN)/sphinx-build -W --keep-going -E -b html docs docs/_build/html
+
+test: lint docs
 	$(BIN)/python -m pytest
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache docs/_build
