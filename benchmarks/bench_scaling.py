@@ -188,7 +188,7 @@ def instrumented(manip: sm.SafeManipulator, timer: StageTimer) -> Iterator[list[
             delattr(obj, name)
 
 
-def configure(problem: sm.Problem, setup: str) -> sm.Problem:
+def configure(problem: sm.ManipulationProblem, setup: str) -> sm.ManipulationProblem:
     """``problem`` as the setup names it (see :data:`SETUPS`)."""
     if setup == "paper setup":  # as notebooks/paper_reproduction.ipynb runs the paper
         controller = problem.controller.replace(estimator="probe", wrench_filter_window=1)
@@ -196,7 +196,9 @@ def configure(problem: sm.Problem, setup: str) -> sm.Problem:
     return problem
 
 
-def _fresh_controller(problem: sm.Problem, traj: Trajectory, warmup: int) -> sm.SafeManipulator:
+def _fresh_controller(
+    problem: sm.ManipulationProblem, traj: Trajectory, warmup: int
+) -> sm.SafeManipulator:
     """A controller fed the recorded probe and ``warmup`` post-probe ticks."""
     robot = sm.Puma560(tool=problem.tool)
     manip = sm.SafeManipulator(robot, problem.task_frame(robot) * problem.goal, problem.controller)
@@ -228,7 +230,7 @@ def _wrapper_overhead_ns() -> float:
     return float(best)
 
 
-def bench_stages(problem: sm.Problem, traj: Trajectory, warmup: int) -> dict[str, Any]:
+def bench_stages(problem: sm.ManipulationProblem, traj: Trajectory, warmup: int) -> dict[str, Any]:
     """Stage breakdown of the post-probe ticks of ``traj`` (and the unwrapped step time)."""
     first = traj.n_probe + warmup
     ticks = range(first, len(traj.q))
@@ -295,7 +297,7 @@ def bench_stages(problem: sm.Problem, traj: Trajectory, warmup: int) -> dict[str
 
 
 def bench_profile(
-    problem: sm.Problem, traj: Trajectory, warmup: int, top: int = 20
+    problem: sm.ManipulationProblem, traj: Trajectory, warmup: int, top: int = 20
 ) -> list[dict[str, Any]]:
     """cProfile of the post-probe replay: the ``top`` functions by own time."""
     manip = _fresh_controller(problem, traj, warmup)
@@ -349,7 +351,7 @@ def _random_poses(rng: np.random.Generator, count: int) -> list[pin.SE3]:
 
 
 def bench_environment(
-    problem: sm.Problem, sizes: list[int], sim_duration: float, seed: int
+    problem: sm.ManipulationProblem, sizes: list[int], sim_duration: float, seed: int
 ) -> dict[str, Any]:
     """Environment evaluation per tick and ``simulate()`` ticks/s against the element count."""
     rng = np.random.default_rng(seed)
@@ -478,7 +480,7 @@ def bench_atlas(counts: list[int], seed: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------- episode length
 
 
-def bench_length(problem: sm.Problem, durations: list[float]) -> dict[str, Any]:
+def bench_length(problem: sm.ManipulationProblem, durations: list[float]) -> dict[str, Any]:
     """``simulate()`` ticks/s against the simulated duration (runs to the end)."""
     rows = []
     for duration in durations:
@@ -681,7 +683,7 @@ def main(argv: list[str] | None = None) -> int:
     cpu_started = time.process_time()
     try:
         problem = sm.load_problem(_resolve_problem(args.problem))
-    except sm.ProblemError as exc:
+    except sm.InvalidProblemError as exc:
         parser.error(str(exc))
     results: dict[str, Any] = {
         "benchmark": "bench_scaling",

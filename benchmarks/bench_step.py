@@ -84,7 +84,7 @@ def _resolve_problem(name: str) -> Path:
     return Path(name)  # load_problem names the missing file
 
 
-def record_trajectory(problem: sm.Problem) -> Trajectory:
+def record_trajectory(problem: sm.ManipulationProblem) -> Trajectory:
     """Run ``problem`` to its full duration and keep what the controller received."""
     episode = sm.simulate(problem, stop_at_goal=False)
     moving = np.flatnonzero(episode.status != PROBING)
@@ -104,7 +104,7 @@ def _percentiles(values_us: np.ndarray) -> dict[str, float]:
 
 
 def bench_config(
-    problem: sm.Problem,
+    problem: sm.ManipulationProblem,
     config: sm.ControllerConfig,
     traj: Trajectory,
     warmup: int,
@@ -392,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     try:
         problem = sm.load_problem(_resolve_problem(args.problem))
-    except sm.ProblemError as exc:
+    except sm.InvalidProblemError as exc:
         parser.error(str(exc))
     print(f"recording {problem.name} ...", file=sys.stderr)
     traj = record_trajectory(problem)

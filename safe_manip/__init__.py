@@ -1,97 +1,70 @@
 """safe-manip: safe autonomous manipulation of an object held by an unknown elastic environment.
 
 An implementation of Bhattacharyya & Simaan, "Simultaneous Constraint Exploration and
-Manipulation in Flexible Unknown Environments", on a Pinocchio PUMA 560 with a per-tick safe QP
-solved by OSQP through qpsolvers.
+Manipulation in Flexible Unknown Environments", on any Pinocchio arm (the PUMA 560 built in)
+with a per-tick safe QP solved by OSQP through qpsolvers.
+
+The names here are what a user of the controller needs (DESIGN.md §4). The rest lives in its
+subpackages: :mod:`safe_manip.planning` (the tick QP, its parts, solvers and planners),
+:mod:`safe_manip.estimation`, :mod:`safe_manip.exploration`, :mod:`safe_manip.eigenscrew`,
+:mod:`safe_manip.constraints`, :mod:`safe_manip.safety`, :mod:`safe_manip.loop`,
+:mod:`safe_manip.recording`, :mod:`safe_manip.sensing`, :mod:`safe_manip.validation` (the
+safety campaign).
 """
 
+from . import (
+    atlas,
+    constraints,
+    eigenscrew,
+    environment,
+    estimation,
+    exploration,
+    loop,
+    planning,
+    recording,
+    robots,
+    safety,
+    sensing,
+    simulation,
+    spatial,
+    validation,
+)
 from .arm import Arm
-from .atlas import Region, StiffnessAtlas
-from .campaign import CampaignFileError, CampaignReport, run_campaign
+from .atlas import StiffnessAtlas
 from .config import ControllerConfig, SensorConfig
-from .constraints import (
-    CONSTRAINT_KINDS,
-    DEFAULT_LIBRARY,
-    ConstraintEstimate,
-    LibraryConstraint,
-    classify,
-)
-from .eigenscrew import (
-    AxisClass,
-    AxisThresholds,
-    Eigenscrews,
-    Line,
-    axis_angle,
-    centre_of_stiffness,
-    classify_axes,
-    eigenscrews,
-    invariant_eigenscrews,
-    line_distance,
-)
+from .constraints import ConstraintEstimate, classify
+from .eigenscrew import eigenscrews
 from .environment import (
     Box,
     Bushing,
-    Element,
     HalfSpace,
     LineSpring,
     Membrane,
     RegionLimited,
     SpringEnvironment,
 )
-from .estimation import (
-    EnergyTracker,
-    ProbeEstimator,
-    RecursiveLeastSquares,
-    StiffnessEstimator,
-    make_estimator,
-)
-from .exceptions import InvalidArgumentError, ProblemError, SafeManipError
-from .exploration import PRBS, AxisProbe, Excitation, MultiSine, make_excitation
-from .manipulator import BadMeasurementError, SafeManipulator, Status, StepResult
-from .planning import TickQP, build_qp, solve_reference
-from .problems import Problem, load_problem
-from .recording import TickFileError, load_ticks, save_ticks
+from .exceptions import InvalidArgumentError, InvalidProblemError, SafeManipError
+from .manipulator import SafeManipulator, Status, StepResult
+from .problems import ManipulationProblem, load_problem
 from .robot import Puma560
-from .sensing import ForceSensor
-from .simulation import Episode, EpisodeFileError, simulate
+from .simulation import Episode, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "CONSTRAINT_KINDS",
-    "DEFAULT_LIBRARY",
-    "PRBS",
     "Arm",
-    "AxisClass",
-    "AxisProbe",
-    "AxisThresholds",
-    "BadMeasurementError",
     "Box",
     "Bushing",
-    "CampaignFileError",
-    "CampaignReport",
     "ConstraintEstimate",
     "ControllerConfig",
-    "Eigenscrews",
-    "Element",
-    "EnergyTracker",
     "Episode",
-    "EpisodeFileError",
-    "Excitation",
-    "ForceSensor",
     "HalfSpace",
     "InvalidArgumentError",
-    "LibraryConstraint",
-    "Line",
+    "InvalidProblemError",
     "LineSpring",
+    "ManipulationProblem",
     "Membrane",
-    "MultiSine",
-    "ProbeEstimator",
-    "Problem",
-    "ProblemError",
     "Puma560",
-    "RecursiveLeastSquares",
-    "Region",
     "RegionLimited",
     "SafeManipError",
     "SafeManipulator",
@@ -100,24 +73,24 @@ __all__ = [
     "Status",
     "StepResult",
     "StiffnessAtlas",
-    "StiffnessEstimator",
-    "TickFileError",
-    "TickQP",
     "__version__",
-    "axis_angle",
-    "build_qp",
-    "centre_of_stiffness",
+    "atlas",
     "classify",
-    "classify_axes",
+    "constraints",
+    "eigenscrew",
     "eigenscrews",
-    "invariant_eigenscrews",
-    "line_distance",
+    "environment",
+    "estimation",
+    "exploration",
     "load_problem",
-    "load_ticks",
-    "make_estimator",
-    "make_excitation",
-    "run_campaign",
-    "save_ticks",
+    "loop",
+    "planning",
+    "recording",
+    "robots",
+    "safety",
+    "sensing",
     "simulate",
-    "solve_reference",
+    "simulation",
+    "spatial",
+    "validation",
 ]

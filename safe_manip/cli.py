@@ -13,12 +13,12 @@ import numpy as np
 import pinocchio as pin
 
 from .exceptions import SafeManipError
-from .problems import Problem, load_problem
+from .problems import ManipulationProblem, load_problem
 from .robot import Puma560
 from .simulation import Episode, simulate
 
 
-def _format_summary(episode: Episode, problem: Problem) -> str:
+def _format_summary(episode: Episode, problem: ManipulationProblem) -> str:
     s = episode.summary()
     outcome = "reached the goal" if s["reached_goal"] else "stopped short of the goal"
     lines = [
@@ -147,7 +147,7 @@ def _classify(args: argparse.Namespace) -> int:
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from .campaign import run_campaign
+    from .validation import run_campaign
 
     started = time.perf_counter()
     # A line per 5 % when stderr is a log file rather than a terminal.

@@ -19,7 +19,7 @@ class InvalidArgumentError(SafeManipError, ValueError):
         self.argument = argument
 
 
-class ProblemError(SafeManipError, ValueError):
+class InvalidProblemError(SafeManipError, ValueError):
     """A problem file (or problem definition) is invalid.
 
     Attributes:

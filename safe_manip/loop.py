@@ -25,7 +25,7 @@ from .estimation import StiffnessEstimator
 from .manipulator import SafeManipulator, Status, StepResult
 from .planning.parts import QPConstraint
 from .planning.solvers import TickSolver
-from .problems import Problem
+from .problems import ManipulationProblem
 from .sensing import ForceSensor
 from .spatial import rotate_screw, rotate_stiffness
 
@@ -104,7 +104,7 @@ class ClosedLoop:
 
     def __init__(
         self,
-        problem: Problem,
+        problem: ManipulationProblem,
         *,
         config: Any = None,
         estimator: StiffnessEstimator | None = None,

@@ -37,7 +37,7 @@ from .environment import (
     RegionLimited,
     SpringEnvironment,
 )
-from .exceptions import InvalidArgumentError, ProblemError
+from .exceptions import InvalidArgumentError, InvalidProblemError
 from .robot import Puma560
 from .robots import KNOWN_ROBOTS, RobotSpec
 
@@ -46,7 +46,13 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[import-not-found, unused-ignore]
 
-__all__ = ["ELEMENT_KINDS", "REGION_KINDS", "Problem", "load_problem", "problem_from_dict"]
+__all__ = [
+    "ELEMENT_KINDS",
+    "REGION_KINDS",
+    "ManipulationProblem",
+    "load_problem",
+    "problem_from_dict",
+]
 
 #: Element kinds a problem file may use (``kind = "..."`` of ``[[environment.elements]]``).
 ELEMENT_KINDS = ("line_spring", "bushing", "membrane")
@@ -57,7 +63,7 @@ _PYTHON_SOURCE = "<python>"
 
 
 @dataclass(frozen=True, eq=False)
-class Problem:
+class ManipulationProblem:
     """One manipulation problem (every field validated on creation, also by ``replace``).
 
     ``eq=False``: a problem holds arrays and an environment, which have no meaningful ``==``;
@@ -81,7 +87,7 @@ class Problem:
             (the paper's triangle goal B), ``None`` if not stated.
 
     Raises:
-        ProblemError: If a field has the wrong type or value (``path`` = ``source``,
+        InvalidProblemError: If a field has the wrong type or value (``path`` = ``source``,
             ``key`` = the field's name).
     """
 
@@ -101,10 +107,10 @@ class Problem:
     def __post_init__(self) -> None:
         source = self.source if isinstance(self.source, str) else _PYTHON_SOURCE
         if not isinstance(self.source, str):
-            raise ProblemError(source, "source", f"must be a str, got {self.source!r}")
+            raise InvalidProblemError(source, "source", f"must be a str, got {self.source!r}")
 
-        def fail(key: str, message: str) -> ProblemError:
-            return ProblemError(source, key, message)
+        def fail(key: str, message: str) -> InvalidProblemError:
+            return InvalidProblemError(source, key, message)
 
         if not isinstance(self.name, str) or not self.name.strip():
             raise fail("name", f"must be a non-empty str, got {self.name!r}")
@@ -147,7 +153,7 @@ class Problem:
         if self.expect_reachable is not None and not isinstance(self.expect_reachable, bool):
             raise fail("expect_reachable", f"must be a bool or None, got {self.expect_reachable!r}")
 
-    def replace(self, **changes: Any) -> Problem:
+    def replace(self, **changes: Any) -> ManipulationProblem:
         """A copy with ``changes`` applied (and validated), as ``dataclasses.replace``."""
         return dataclasses.replace(self, **changes)
 
@@ -155,16 +161,16 @@ class Problem:
         """This problem's arm carrying its tool (a redundant arm keeps q₀ as its posture).
 
         Raises:
-            ProblemError: if the arm cannot be built or ``q0`` does not fit it.
+            InvalidProblemError: if the arm cannot be built or ``q0`` does not fit it.
         """
         try:
             arm = self.robot.build(self.tool)
             if arm.n_joints > 6 and arm.n_joints == len(self.q0):
                 arm = self.robot.build(self.tool, posture=self.q0)
         except InvalidArgumentError as exc:
-            raise ProblemError(self.source, "robot", str(exc)) from exc
+            raise InvalidProblemError(self.source, "robot", str(exc)) from exc
         if arm.n_joints != len(self.q0):
-            raise ProblemError(
+            raise InvalidProblemError(
                 self.source,
                 "q0",
                 f"has {len(self.q0)} angles, the arm has {arm.n_joints} joints",
@@ -180,7 +186,7 @@ class Problem:
         return self.task_frame(robot) * self.goal
 
 
-def _checked_se3(value: Any, key: str, fail: Callable[[str, str], ProblemError]) -> pin.SE3:
+def _checked_se3(value: Any, key: str, fail: Callable[[str, str], InvalidProblemError]) -> pin.SE3:
     if not isinstance(value, pin.SE3):
         raise fail(key, f"must be a pinocchio.SE3, got {type(value).__name__}")
     try:
@@ -195,7 +201,7 @@ def _checked_se3(value: Any, key: str, fail: Callable[[str, str], ProblemError])
 # ---------------------------------------------------------------------------- file reading
 
 
-def load_problem(path: str | os.PathLike[str]) -> Problem:
+def load_problem(path: str | os.PathLike[str]) -> ManipulationProblem:
     """Read a problem from a TOML file (schema: ``problems/README.md``).
 
     Args:
@@ -205,7 +211,7 @@ def load_problem(path: str | os.PathLike[str]) -> Problem:
         The validated :class:`Problem`, with ``source`` set to ``path``.
 
     Raises:
-        ProblemError: If the file cannot be read, is not valid TOML, or a key is missing,
+        InvalidProblemError: If the file cannot be read, is not valid TOML, or a key is missing,
             unknown, of the wrong type or has an invalid value. The message names the file, the
             dotted key path and what was expected.
     """
@@ -217,17 +223,19 @@ def load_problem(path: str | os.PathLike[str]) -> Problem:
             raw = handle.read()
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
-        raise ProblemError(source, "<file>", f"cannot read the problem file: {reason}") from exc
+        raise InvalidProblemError(
+            source, "<file>", f"cannot read the problem file: {reason}"
+        ) from exc
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
-        raise ProblemError(source, "<file>", f"must be UTF-8 text: {exc}") from exc
+        raise InvalidProblemError(source, "<file>", f"must be UTF-8 text: {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(source, "<file>", f"malformed TOML: {exc}") from exc
+        raise InvalidProblemError(source, "<file>", f"malformed TOML: {exc}") from exc
     return problem_from_dict(data, source=source)
 
 
-def problem_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Problem:
+def problem_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ManipulationProblem:
     """Build a :class:`Problem` from the parsed contents of a problem file.
 
     Args:
@@ -238,7 +246,7 @@ def problem_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Proble
         The validated problem.
 
     Raises:
-        ProblemError: As :func:`load_problem`.
+        InvalidProblemError: As :func:`load_problem`.
     """
     reader = _Reader(source)
     try:
@@ -246,12 +254,12 @@ def problem_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Proble
         # rejected there with a key path, so the floating-point warnings add nothing.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             return reader.problem(data)
-    except ProblemError:
+    except InvalidProblemError:
         raise
     except (ArithmeticError, LookupError, TypeError, ValueError, RuntimeError) as exc:
         # Safety net: every expected failure is reported with its key path above; anything
-        # that slips through still becomes a ProblemError naming the innermost key reached.
-        raise ProblemError(source, reader.where, f"invalid value ({exc})") from exc
+        # that slips through still becomes an InvalidProblemError naming the innermost key reached.
+        raise InvalidProblemError(source, reader.where, f"invalid value ({exc})") from exc
 
 
 def _type_name(value: Any) -> str:
@@ -270,8 +278,8 @@ class _Reader:
         self.source = source
         self.where = "<document>"  # innermost key being read, for the safety net
 
-    def fail(self, key: str, message: str) -> ProblemError:
-        return ProblemError(self.source, key, message)
+    def fail(self, key: str, message: str) -> InvalidProblemError:
+        return InvalidProblemError(self.source, key, message)
 
     # -------------------------------------------------------------- scalar and array types
 
@@ -397,7 +405,7 @@ class _Reader:
 
     # -------------------------------------------------------------- sections
 
-    def problem(self, data: Mapping[str, Any]) -> Problem:
+    def problem(self, data: Mapping[str, Any]) -> ManipulationProblem:
         doc = self.table(data, "<document>")
         self.keys(
             doc,
@@ -422,7 +430,7 @@ class _Reader:
         if duration < controller.dt:
             raise self.fail("duration", f"must be >= controller.dt = {controller.dt} s")
         self.where = "<document>"
-        return Problem(
+        return ManipulationProblem(
             name=name,
             environment=environment,
             q0=q0,

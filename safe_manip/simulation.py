@@ -15,7 +15,7 @@ from .estimation import stiffness_error
 from .exceptions import InvalidArgumentError, SafeManipError
 from .loop import ClosedLoop, TickRecord
 from .manipulator import Status
-from .problems import Problem
+from .problems import ManipulationProblem
 from .spatial import pose_error, weighted_wrench_norm
 
 
@@ -407,7 +407,7 @@ class EpisodeRecorder:
 
 
 def simulate(
-    problem: Problem,
+    problem: ManipulationProblem,
     *,
     planner: str | None = None,
     solver: str | None = None,
@@ -441,8 +441,10 @@ def simulate(
     Returns:
         The recorded :class:`Episode`.
     """
-    if not isinstance(problem, Problem):
-        raise InvalidArgumentError("problem", f"must be a Problem, got {type(problem).__name__}")
+    if not isinstance(problem, ManipulationProblem):
+        raise InvalidArgumentError(
+            "problem", f"must be a ManipulationProblem, got {type(problem).__name__}"
+        )
     config = problem.controller
     overrides = {
         "planner": planner,

@@ -63,14 +63,14 @@ def evenly(indices: np.ndarray, k: int) -> np.ndarray:
     return indices[picks]
 
 
-def is_hard(tick: sm.TickQP) -> bool:
+def is_hard(tick: sm.planning.TickQP) -> bool:
     """OSQP through qpsolvers (cold start) gives no verified optimum for ``tick``."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # qpsolvers: "OSQP exited with status ..."
         return solve_reference(tick, "osqp").status is not SolveStatus.OPTIMAL
 
 
-def select(ticks: list[sm.TickQP], budget: int) -> tuple[np.ndarray, dict[str, int]]:
+def select(ticks: list[sm.planning.TickQP], budget: int) -> tuple[np.ndarray, dict[str, int]]:
     """Indices of the ticks to keep (sorted) and the size of each group in the full run."""
     hard = np.array([is_hard(t) for t in ticks], dtype=bool)
     at_limit = np.array([t.limit_value <= LIMIT_BAND * t.wrench_limit for t in ticks], dtype=bool)

@@ -9,12 +9,14 @@ Two setups, each problem of ``problems/`` with the QP and the potential-field pl
 
 - ``paper``: section VI.A — ideal sensor (``SensorConfig()``), no filter, K from the paper's
   initial probe only (``estimator="probe"``);
-- ``defaults``: the problem files as shipped (sensor noise through the 200-sample filter, the
-  online RLS estimate with excitation, change detection).
+- ``defaults``: the problem files as shipped (raw sensor noise, the paper's 200-sample average
+  in the controller for the estimator, the online RLS estimate with excitation, change
+  detection).
 
-Ratios use the controller's α; "K error" is :func:`safe_manip.estimation.stiffness_error` of
-the estimate at the last tick; "re-identifications" counts the changes of the environment the
-estimator detected (``Status.EXPLORING`` phases).
+Ratios are of the true wrench in the limit's fixed metric ‖[f; m/L]‖; "K error" is
+:func:`safe_manip.estimation.stiffness_error` of the estimate at the last tick;
+"re-identifications" counts the changes of the environment the estimator detected
+(``Status.EXPLORING`` phases).
 """
 
 from __future__ import annotations
@@ -36,19 +38,21 @@ PROBLEMS = (
     "flexible_hinge",
     "membrane",
     "regions",
+    "ur5_membrane",
+    "panda_hinge",
 )
 HEADER = (
     "| problem | planner | outcome | final position error [mm] | final orientation error [rad] "
-    "| max ‖Γ₆w‖/w_max | max ‖f‖/w_max | K error at end | re-identifications | ticks |\n"
+    "| max ‖[f; m/L]‖/w_max | max ‖f‖/w_max | K error at end | re-identifications | ticks |\n"
     "|---|---|---|--:|--:|--:|--:|--:|--:|--:|"
 )
 
 
-def _problem(name: str, setup: str, planner: str) -> sm.Problem:
+def _problem(name: str, setup: str, planner: str) -> sm.ManipulationProblem:
     problem = sm.load_problem(Path("problems") / f"{name}.toml")
     controller = problem.controller.replace(planner=planner)
     if setup == "paper":
-        controller = controller.replace(estimator="probe", wrench_filter_window=1)
+        controller = controller.replace(estimator="probe", estimator_filter_window=1)
         return dataclasses.replace(problem, controller=controller, sensor=sm.SensorConfig())
     return dataclasses.replace(problem, controller=controller)
 

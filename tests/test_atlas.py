@@ -11,7 +11,7 @@ from safe_manip.atlas import StiffnessAtlas, screws_match
 from safe_manip.spatial import apply_twist, pose_error
 
 
-def _path(problem: sm.Problem, n: int = 200, back: bool = False):
+def _path(problem: sm.ManipulationProblem, n: int = 200, back: bool = False):
     error = pose_error(pin.SE3.Identity(), problem.goal)
     s = np.linspace(0.0, 1.0, n)
     if back:

@@ -1,7 +1,8 @@
 """Bad input that used to slip through: corrupted episode files and implausible problem files.
 
 Each case starts from a valid episode (or problem), corrupts one entry, and checks that loading
-raises the domain error (``EpisodeFileError`` / ``ProblemError``) naming the file and the field.
+raises the domain error (``EpisodeFileError`` / ``InvalidProblemError``) naming the file and the
+field.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import safe_manip as sm
-from safe_manip.campaign import _random_start
 from safe_manip.problems import problem_from_dict
 from safe_manip.simulation import _ARRAYS
+from safe_manip.validation.campaign import _random_start
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -214,7 +215,7 @@ def test_episode_load_refuses(
     arrays = _read(episode_file)
     corrupt(arrays)
     path = _write(arrays, tmp_path / "bad.npz")
-    with pytest.raises(sm.EpisodeFileError, match=f"`{field}`.*{what}") as info:
+    with pytest.raises(sm.simulation.EpisodeFileError, match=f"`{field}`.*{what}") as info:
         sm.Episode.load(path)
     assert str(path) in str(info.value)
 
@@ -256,7 +257,7 @@ def test_episode_load_never_raises_anything_else(
         try:
             sm.Episode.load(path)
             message = ""
-        except sm.EpisodeFileError as exc:
+        except sm.simulation.EpisodeFileError as exc:
             message = str(exc)
     if message:
         assert message.startswith(f"{path}: `")
@@ -330,7 +331,7 @@ def test_problem_refuses(
 ) -> None:
     data = copy.deepcopy(problem_data)
     corrupt(data)
-    with pytest.raises(sm.ProblemError, match=f"{re.escape(key)}`.*{what}") as info:
+    with pytest.raises(sm.InvalidProblemError, match=f"{re.escape(key)}`.*{what}") as info:
         problem_from_dict(data, source="bad.toml")
     assert info.value.key == key
     assert info.value.path == "bad.toml"
@@ -343,7 +344,9 @@ def test_problem_file_names_the_file_and_the_joint(tmp_path: Path) -> None:
     )
     path = tmp_path / "singular.toml"
     path.write_text(text, encoding="utf-8")
-    with pytest.raises(sm.ProblemError, match=r"robot\.q0_deg\[4\]`.*wrist singularity") as info:
+    with pytest.raises(
+        sm.InvalidProblemError, match=r"robot\.q0_deg\[4\]`.*wrist singularity"
+    ) as info:
         sm.load_problem(path)
     assert str(info.value).startswith(str(path))
 

@@ -9,7 +9,8 @@ import pinocchio as pin
 import pytest
 
 import safe_manip as sm
-from safe_manip.campaign import (
+from safe_manip.cli import main
+from safe_manip.validation.campaign import (
     FAMILIES,
     FAULTS,
     LIMIT_SLACK,
@@ -20,7 +21,6 @@ from safe_manip.campaign import (
     run_campaign,
     run_trial,
 )
-from safe_manip.cli import main
 
 #: The campaign of the default suite (CI, issue 7: ~50 trials every time), every trial checked
 #: at every tick: ~76 s of CPU, ~40 s on 2 workers.

@@ -17,7 +17,7 @@ LIMIT_SLACK = 1.01
 _CACHE: dict[tuple[str, str, str], sm.Episode] = {}
 
 
-def paper_setup(problem: sm.Problem) -> sm.Problem:
+def paper_setup(problem: sm.ManipulationProblem) -> sm.ManipulationProblem:
     """The paper's section VI.A configuration: ideal sensor, K from the initial probe only."""
     return dataclasses.replace(
         problem,
@@ -149,16 +149,16 @@ def test_episode_round_trip(tmp_path):
 def test_episode_load_rejects_bad_files(tmp_path, content):
     path = tmp_path / "bad.npz"
     path.write_bytes(content)
-    with pytest.raises(sm.EpisodeFileError, match=r"bad\.npz"):
+    with pytest.raises(sm.simulation.EpisodeFileError, match=r"bad\.npz"):
         sm.Episode.load(path)
 
 
 def test_episode_load_names_a_missing_array(tmp_path):
     path = tmp_path / "partial.npz"
     np.savez(path, t=np.zeros(3))
-    with pytest.raises(sm.EpisodeFileError, match="missing"):
+    with pytest.raises(sm.simulation.EpisodeFileError, match="missing"):
         sm.Episode.load(path)
-    with pytest.raises(sm.EpisodeFileError, match="no such file"):
+    with pytest.raises(sm.simulation.EpisodeFileError, match="no such file"):
         sm.Episode.load(tmp_path / "absent.npz")
 
 

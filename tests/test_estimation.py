@@ -118,7 +118,7 @@ def _excite(
     estimator: RecursiveLeastSquares,
     stiffness: np.ndarray,
     ticks: int,
-    sensor: sm.ForceSensor | None = None,
+    sensor: sm.sensing.ForceSensor | None = None,
     offset: np.ndarray | None = None,
     pose: pin.SE3 | None = None,
 ) -> pin.SE3:
@@ -170,7 +170,7 @@ def test_a_wrench_step_is_not_taken_for_a_stiffness():
     the 200-sample filter: 220 ticks of increments that no motion explains, which are skipped
     rather than fitted (fitted, they made K̂ ~30 000 N/m and the robot held for good)."""
     config = CONFIG.replace(sensor_filter_window=200)
-    sensor = sm.ForceSensor(
+    sensor = sm.sensing.ForceSensor(
         sm.SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=200), seed=1
     )
     estimator = RecursiveLeastSquares(config)
@@ -206,7 +206,7 @@ def test_lag_compensation_recovers_the_current_wrench():
     """Through a 200-sample average the measured wrench lags by 100 ms; filtering the poses
     alike and moving the reading by K̂ puts it back where it is now."""
     compensator = LagCompensator(200)
-    sensor = sm.ForceSensor(sm.SensorConfig(filter_window=200))
+    sensor = sm.sensing.ForceSensor(sm.SensorConfig(filter_window=200))
     pose = pin.SE3.Identity()
     for _ in range(600):
         compensator.update(pose)
@@ -245,19 +245,19 @@ def test_excitation_scale_adapts():
 
 def test_sensor_is_seeded_filtered_and_faulty_on_request():
     config = sm.SensorConfig(force_noise=0.5, torque_noise=0.01, force_bias=1.0)
-    a = [sm.ForceSensor(config, seed=3).measure(np.zeros(6)) for _ in range(2)]
+    a = [sm.sensing.ForceSensor(config, seed=3).measure(np.zeros(6)) for _ in range(2)]
     assert np.array_equal(a[0], a[1])  # same seed, same reading
-    raw = sm.ForceSensor(config, seed=1)
+    raw = sm.sensing.ForceSensor(config, seed=1)
     samples = np.array([raw.measure(np.zeros(6)) for _ in range(4000)])
     assert np.mean(samples[:, 0]) == pytest.approx(1.0, abs=0.05)  # bias
     assert np.std(samples[:, 0]) == pytest.approx(0.5, rel=0.1)
-    filtered = sm.ForceSensor(dataclasses.replace(config, filter_window=100), seed=1)
+    filtered = sm.sensing.ForceSensor(dataclasses.replace(config, filter_window=100), seed=1)
     smooth = np.array([filtered.measure(np.zeros(6)) for _ in range(4000)])[200:]
     assert np.std(smooth[:, 0]) < 0.2 * np.std(samples[:, 0])  # ≈ 1/√100
-    drops = sm.ForceSensor(sm.SensorConfig(dropout_probability=0.5), seed=0)
+    drops = sm.sensing.ForceSensor(sm.SensorConfig(dropout_probability=0.5), seed=0)
     readings = np.array([drops.measure(np.ones(6)) for _ in range(200)])
     assert 40 < np.isnan(readings[:, 0]).sum() < 160
-    stale = sm.ForceSensor(sm.SensorConfig(stale_probability=0.5), seed=0)
+    stale = sm.sensing.ForceSensor(sm.SensorConfig(stale_probability=0.5), seed=0)
     values = np.array([stale.measure(np.full(6, float(k))) for k in range(200)])
     assert np.sum(np.diff(values[:, 0]) == 0.0) > 40
 
@@ -318,7 +318,7 @@ def test_constraint_recognised_from_the_online_estimate(name, kind, axis):
     last_probe = int(np.flatnonzero(episode.status == sm.Status.PROBING.value)[-1])
     estimate = sm.classify(episode.stiffness_estimate[last_probe + 1])
     assert estimate.kind == kind
-    assert np.degrees(sm.axis_angle(estimate.axis, axis)) <= 5.0
+    assert np.degrees(sm.eigenscrew.axis_angle(estimate.axis, axis)) <= 5.0
     if kind == "linear_spring":  # 2 T / L = 80 N/m across (problem file), 1617 N/m along
         assert estimate.parameters["transverse_stiffness"] == pytest.approx(80.0, rel=0.15)
         assert estimate.parameters["stiffness"] == pytest.approx(1617.0, rel=0.05)

@@ -1,7 +1,8 @@
 """Fault injection (issue 7, item 2) and bad input at the controller's entry points (item 3).
 
 Each fault runs the paper's triangle (goal A reachable, goal B beyond the limit) in the checked
-closed loop of :mod:`safe_manip.campaign`, which looks at the *true* wrench every tick. The
+closed loop of :mod:`safe_manip.validation.campaign`, which looks at the *true* wrench every tick.
+The
 expected behaviour is stated per test: hold, recover, and never let the true ‖Γ₆w‖ or ‖f‖ exceed
 1.01 w_max. Runs are shortened (probe legs of 50 ms, 2.5 s in all) to keep the suite fast.
 """
@@ -15,7 +16,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import safe_manip as sm
-from safe_manip.campaign import (
+from safe_manip.estimation import stiffness_error
+from safe_manip.spatial import rotate_stiffness
+from safe_manip.validation.campaign import (
     LIMIT_SLACK,
     FaultPlan,
     ScaledStiffnessEstimator,
@@ -24,11 +27,11 @@ from safe_manip.campaign import (
     closed_loop,
     random_trial,
 )
-from safe_manip.estimation import stiffness_error
-from safe_manip.spatial import rotate_stiffness
 
 
-def triangle(goal: str = "a", duration: float = 2.5, **controller: object) -> sm.Problem:
+def triangle(
+    goal: str = "a", duration: float = 2.5, **controller: object
+) -> sm.ManipulationProblem:
     """The paper's triangle, ideal sensor, a 0.6 s probe for K (unless overridden).
 
     No filter anywhere (the ideal sensor is raw, ``sensor_filter_window = 1``, and the
@@ -146,7 +149,7 @@ def test_the_probe_estimate_is_not_biased_by_the_sensor_filter():
     problem = triangle("b", duration=1.5, sensor_filter_window=50, probe_duration=0.15)
     problem = problem.replace(sensor=sm.SensorConfig(filter_window=50))
     assert not sm.config.sensor_mismatches(problem.controller, problem.sensor)
-    estimator = sm.ProbeEstimator(problem.controller)
+    estimator = sm.estimation.ProbeEstimator(problem.controller)
     closed_loop(problem, estimator=estimator)
     assert estimator.ready
     robot = sm.Puma560(tool=problem.tool)
@@ -166,7 +169,7 @@ def test_a_fixed_wrong_stiffness_never_exceeds_the_limit(factor):
     """The probe's K̂ scaled by 0.1 or 10 for good: too stiff is merely slow; too soft holds
     (the QP cannot meet the limit's trust region and fails safe) rather than overshoot."""
     problem = triangle("b")
-    estimator = ScaledStiffnessEstimator(sm.ProbeEstimator(problem.controller), factor)
+    estimator = ScaledStiffnessEstimator(sm.estimation.ProbeEstimator(problem.controller), factor)
     outcome = closed_loop(problem, estimator=estimator)
     assert_safe(outcome)
 
@@ -174,7 +177,7 @@ def test_a_fixed_wrong_stiffness_never_exceeds_the_limit(factor):
 @pytest.mark.parametrize("factor", [0.1, 10.0])
 def test_a_wrong_stiffness_still_reaches_a_reachable_goal(factor):
     problem = triangle("a")
-    estimator = ScaledStiffnessEstimator(sm.ProbeEstimator(problem.controller), factor)
+    estimator = ScaledStiffnessEstimator(sm.estimation.ProbeEstimator(problem.controller), factor)
     outcome = closed_loop(problem, estimator=estimator)
     assert_safe(outcome)
     assert outcome.reached_goal
@@ -182,7 +185,9 @@ def test_a_wrong_stiffness_still_reaches_a_reachable_goal(factor):
 
 def test_wrong_initial_stiffness_x10_corrected_by_rls_is_safe():
     problem = triangle("b", duration=3.5, estimator="rls")
-    estimator = ScaledStiffnessEstimator(sm.make_estimator(problem.controller), 10.0, 500)
+    estimator = ScaledStiffnessEstimator(
+        sm.estimation.make_estimator(problem.controller), 10.0, 500
+    )
     assert_safe(closed_loop(problem, estimator=estimator))
 
 
@@ -191,7 +196,7 @@ class RotationRescaled(WrappedEstimator):
     (D K̂ D, D = diag(1, 1, 1, c, c, c)): α̂ = sqrt(k_θ/k_x) drops by the factor c at once, as
     when a re-estimate of the rotational block lands."""
 
-    def __init__(self, inner: sm.StiffnessEstimator, c: float, after: int) -> None:
+    def __init__(self, inner: sm.estimation.StiffnessEstimator, c: float, after: int) -> None:
         super().__init__(inner)
         self.after = after
         self.scale = np.array([1.0, 1.0, 1.0, c, c, c])
@@ -210,7 +215,7 @@ def test_a_sudden_drop_of_alpha_at_the_limit_never_exceeds_it():
     problem = random_trial(2026, 904).problem
     controller = problem.controller.replace(estimator="probe", probe_duration=0.15)
     problem = problem.replace(controller=controller, duration=3.5)
-    estimator = RotationRescaled(sm.ProbeEstimator(controller), 0.78, after=2000)
+    estimator = RotationRescaled(sm.estimation.ProbeEstimator(controller), 0.78, after=2000)
     assert_safe(closed_loop(problem, estimator=estimator))
 
 
@@ -255,7 +260,7 @@ def test_an_iteration_limit_the_solver_never_meets_holds_still():
 
 
 def _spring_at_rest(stiffness: float, anchor_direction: np.ndarray):
-    def make(pose: pin.SE3) -> sm.Element:
+    def make(pose: pin.SE3) -> sm.environment.Element:
         # Anchored 0.1 m away, at rest at the pose of the moment: the stiffness jumps, the
         # wrench does not. (Without ``rest_length`` the spring would be at rest at the task
         # frame's origin instead, and stretched by however far the robot has moved since.)
@@ -339,7 +344,7 @@ def test_step_raises_a_named_error_when_asked(argument):
     manip = sm.SafeManipulator(robot, robot.fk(robot.qn), config)
     good = {"q": np.array(robot.qn), "wrench": np.zeros(6)}
     good[argument] = np.full(6, np.nan)
-    with pytest.raises(sm.BadMeasurementError, match=f"`{argument}`") as info:
+    with pytest.raises(sm.manipulator.BadMeasurementError, match=f"`{argument}`") as info:
         manip.step(good["q"], good["wrench"])
     assert isinstance(info.value, sm.SafeManipError)
 

@@ -22,7 +22,7 @@ def _probed_manipulator(config: sm.ControllerConfig | None = None) -> sm.SafeMan
     config = (config or sm.ControllerConfig()).replace(estimator="probe", lag_check=False)
     manip = sm.SafeManipulator(robot, goal, config)
     estimator = manip.estimator
-    assert isinstance(estimator, sm.ProbeEstimator)
+    assert isinstance(estimator, sm.estimation.ProbeEstimator)
     estimator._K = np.diag([600.0, 600.0, 600.0, 3.0, 3.0, 3.0])
     estimator._ready = True
     return manip
@@ -86,7 +86,7 @@ def test_moves_towards_the_goal_without_load():
     assert result.status is sm.Status.NORMAL
     error = sm.spatial.pose_error(manip.robot.fk(q), manip.goal)
     assert result.twist[:3] @ error[:3] > 0.0
-    assert isinstance(result.problem, sm.TickQP)
+    assert isinstance(result.problem, sm.planning.TickQP)
 
 
 def test_probe_runs_first_and_yields_a_stiffness():

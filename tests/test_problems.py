@@ -23,8 +23,8 @@ from safe_manip.config import (
     sensor_noise_bound,
 )
 from safe_manip.environment import Bushing, LineSpring, Membrane, RegionLimited
-from safe_manip.exceptions import ProblemError
-from safe_manip.problems import Problem, load_problem, problem_from_dict
+from safe_manip.exceptions import InvalidProblemError
+from safe_manip.problems import ManipulationProblem, load_problem, problem_from_dict
 from safe_manip.robot import Puma560
 from safe_manip.spatial import stiffness_alpha, weighted_wrench_norm
 
@@ -38,7 +38,7 @@ SHIPPED = sorted(PROBLEMS_DIR.glob("*.toml"))
 W_MAX = 25.0  # [N], the paper's limit
 
 
-def load(name: str) -> Problem:
+def load(name: str) -> ManipulationProblem:
     return load_problem(PROBLEMS_DIR / f"{name}.toml")
 
 
@@ -164,7 +164,9 @@ def test_task_frame_and_goal_in_world() -> None:
 # ---------------------------------------------------------------------------- calibration
 
 
-def _weighted_norms(problem: Problem, pose: pin.SE3, alphas: list[float]) -> list[float]:
+def _weighted_norms(
+    problem: ManipulationProblem, pose: pin.SE3, alphas: list[float]
+) -> list[float]:
     w = problem.environment.wrench(pose)
     return [weighted_wrench_norm(w, a) for a in alphas]
 
@@ -260,7 +262,7 @@ def test_membrane_stiffnesses() -> None:
 # ---------------------------------------------------------------------------- regions
 
 
-def _dominant_kind(problem: Problem, pose: pin.SE3) -> set[type]:
+def _dominant_kind(problem: ManipulationProblem, pose: pin.SE3) -> set[type]:
     active = problem.environment.active(pose)
     kinds = set()
     for element, on in zip(problem.environment.elements, active, strict=True):
@@ -327,7 +329,7 @@ def test_regions_are_recognisable() -> None:
 # ---------------------------------------------------------------------------- Python API
 
 
-def _small_problem(**changes: Any) -> Problem:
+def _small_problem(**changes: Any) -> ManipulationProblem:
     base = load("membrane")
     return dataclasses.replace(base, **changes) if changes else base
 
@@ -356,7 +358,7 @@ def test_replace_keeps_and_revalidates() -> None:
         ({"description": 3}, "description"),
     ]
     for changes, key in bad_changes:
-        with pytest.raises(ProblemError) as info:
+        with pytest.raises(InvalidProblemError) as info:
             dataclasses.replace(problem, **changes)
         assert info.value.key == key, changes
         assert info.value.path == problem.source
@@ -365,7 +367,7 @@ def test_replace_keeps_and_revalidates() -> None:
 
 def test_problem_can_be_built_in_python() -> None:
     env = load("membrane").environment
-    problem = Problem(
+    problem = ManipulationProblem(
         name="pressed",
         environment=env,
         q0=[0.0, np.pi / 4, -np.pi, 0.0, np.pi / 4, 0.0],
@@ -377,8 +379,10 @@ def test_problem_can_be_built_in_python() -> None:
     assert problem.tool is None
     assert problem.expect_reachable is None
     assert isinstance(problem.q0, np.ndarray)
-    with pytest.raises(ProblemError, match="<python>"):
-        Problem(name="x", environment=env, q0=np.zeros(6), goal=pin.SE3.Identity(), duration=0)
+    with pytest.raises(InvalidProblemError, match="<python>"):
+        ManipulationProblem(
+            name="x", environment=env, q0=np.zeros(6), goal=pin.SE3.Identity(), duration=0
+        )
 
 
 def test_readme_example_loads(tmp_path: Path) -> None:
@@ -643,7 +647,7 @@ def test_base_toml_is_valid(tmp_path: Path) -> None:
 def test_bad_file_names_file_and_key(tmp_path: Path, old: str, new: str, key: str) -> None:
     path = tmp_path / "bad_problem.toml"
     path.write_text(_apply(BASE_TOML, old, new), encoding="utf-8")
-    with pytest.raises(ProblemError) as info:
+    with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
     assert info.value.key == key
     assert info.value.path == str(path)
@@ -661,7 +665,7 @@ def test_wrench_filter_window_is_refused_naming_its_replacements(tmp_path: Path)
             BASE_TOML, "fast_path = true", f"fast_path = true\nwrench_filter_window = {value}"
         )
         path.write_text(text, encoding="utf-8")
-        with pytest.raises(ProblemError) as info:
+        with pytest.raises(InvalidProblemError) as info:
             load_problem(path)
         assert info.value.key == "controller.wrench_filter_window"
         message = str(info.value)
@@ -682,7 +686,7 @@ def test_a_sensor_filter_mismatch_is_refused(tmp_path: Path, declared: int, actu
     text = _apply(BASE_TOML, "sensor_filter_window = 10", f"sensor_filter_window = {declared}")
     text = _apply(text, "\nfilter_window = 10\n", f"\nfilter_window = {actual}\n")
     path.write_text(text, encoding="utf-8")
-    with pytest.raises(ProblemError) as info:
+    with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
     assert info.value.key == "controller.sensor_filter_window"
     assert f"sensor.filter_window = {actual}" in str(info.value)
@@ -708,7 +712,7 @@ def test_a_too_small_noise_bound_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "noisy.toml"
     text = _apply(BASE_TOML, "force_noise = 0.01", "force_noise = 0.5")  # needs ~1.37 N
     path.write_text(text, encoding="utf-8")
-    with pytest.raises(ProblemError) as info:
+    with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
     assert info.value.key == "controller.noise_bound"
     assert "noisy.toml" in str(info.value)
@@ -722,28 +726,28 @@ def test_element_not_a_table_names_the_element(tmp_path: Path) -> None:
     text = BASE_TOML.split("[[environment.elements]]")[0]
     text = text + "[environment]\nelements = [1.5]\n"
     path.write_text(text, encoding="utf-8")
-    with pytest.raises(ProblemError) as info:
+    with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
     assert info.value.key == "environment.elements[0]"
 
 
 def test_missing_file(tmp_path: Path) -> None:
     path = tmp_path / "no_such_problem.toml"
-    with pytest.raises(ProblemError) as info:
+    with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
     assert info.value.key == "<file>"
     assert "no_such_problem.toml" in str(info.value)
 
 
 def test_directory_instead_of_file(tmp_path: Path) -> None:
-    with pytest.raises(ProblemError, match=re.escape(str(tmp_path))):
+    with pytest.raises(InvalidProblemError, match=re.escape(str(tmp_path))):
         load_problem(tmp_path)
 
 
 def test_not_utf8(tmp_path: Path) -> None:
     path = tmp_path / "latin1.toml"
     path.write_bytes(BASE_TOML.replace("every", "\xe9very").encode("latin-1"))
-    with pytest.raises(ProblemError) as info:
+    with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
     assert info.value.key == "<file>"
 
@@ -847,10 +851,10 @@ def test_mutated_files_load_or_raise_problem_error(
     path.write_text(to_toml(document), encoding="utf-8")
     try:
         problem = load_problem(path)
-    except ProblemError as exc:
+    except InvalidProblemError as exc:
         error = exc
     else:
-        assert isinstance(problem, Problem)
+        assert isinstance(problem, ManipulationProblem)
         return
     assert "mutated.toml" in str(error)
     assert error.key
@@ -862,7 +866,7 @@ def test_mutated_dicts_build_or_raise_problem_error(document: dict[str, Any]) ->
     """Without the TOML round trip (values TOML cannot hold, e.g. nested non-table types)."""
     try:
         problem_from_dict(document, source="<fuzz>")
-    except ProblemError as exc:
+    except InvalidProblemError as exc:
         error = exc
     else:
         return

@@ -11,8 +11,8 @@ import pytest
 import qpsolvers
 from conftest import random_pose
 
-from safe_manip import ControllerConfig, InvalidArgumentError, SafeManipError, TickQP, build_qp
-from safe_manip.planning import solve_reference
+from safe_manip import ControllerConfig, InvalidArgumentError, SafeManipError
+from safe_manip.planning import TickQP, build_qp, solve_reference
 from safe_manip.planning.parts import Rows
 from safe_manip.recording import (
     FORMAT,

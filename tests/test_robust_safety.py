@@ -16,15 +16,6 @@ import pinocchio as pin
 import pytest
 
 import safe_manip as sm
-from safe_manip.campaign import (
-    LIMIT_SLACK,
-    BlindStiffnessEstimator,
-    FixedStiffnessEstimator,
-    RotatedStiffnessEstimator,
-    ScaledStiffnessEstimator,
-    WrappedEstimator,
-    closed_loop,
-)
 from safe_manip.config import SensorConfig, sensor_noise_bound
 from safe_manip.estimation import StiffnessEstimator, make_estimator
 from safe_manip.planning.solvers import SolveStatus, _finish
@@ -38,6 +29,15 @@ from safe_manip.safety import (
     motion_norm,
 )
 from safe_manip.spatial import apply_twist, weighted_wrench_norm
+from safe_manip.validation.campaign import (
+    LIMIT_SLACK,
+    BlindStiffnessEstimator,
+    FixedStiffnessEstimator,
+    RotatedStiffnessEstimator,
+    ScaledStiffnessEstimator,
+    WrappedEstimator,
+    closed_loop,
+)
 
 L = 0.1  # [m], the default limit length
 
@@ -177,7 +177,7 @@ def test_noise_within_the_declared_bound_raises_no_alarm():
 def test_the_lag_check_finds_a_longer_filter_than_declared(actual, declared, fails):
     a = _assumptions(window=declared, noise_bound=0.5)
     env = sm.SpringEnvironment([sm.LineSpring([0.1, 0.1, 0.1], [0, 0, 0], 1000.0, 0.17)])
-    sensor = sm.ForceSensor(
+    sensor = sm.sensing.ForceSensor(
         SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=actual), seed=2
     )
     for _ in range(actual):  # the sensor was on before the controller started
@@ -267,7 +267,7 @@ def test_an_answer_that_needs_more_slack_than_standing_still_is_not_optimal():
     config = problem.controller
     wrench = np.array([(1.0 - config.safety_margin) * config.w_max, 0.0, 0.0, 0.0, 0.0, 0.0])
     goal = pose * pin.SE3(np.eye(3), np.array([0.05, 0.05, 0.0]))
-    tick = sm.build_qp(pose, goal, wrench, K, config)
+    tick = sm.planning.build_qp(pose, goal, wrench, K, config)
     assert tick.required_slack(np.zeros(6)) == pytest.approx(0.0, abs=1e-12)  # at the limit
     # Crafted: a twist that drives past the limit, reported with the slack it needs (0.02 N).
     twist = 0.02 * tick.limit_row / float(tick.limit_row @ tick.limit_row)
@@ -289,7 +289,7 @@ def test_fault_wrappers_forward_the_whole_estimator_interface():
     overridden = {name for name in members if name in vars(WrappedEstimator)}
     assert members == overridden
 
-    class Exploring(sm.ProbeEstimator):
+    class Exploring(sm.estimation.ProbeEstimator):
         exploring = True  # type: ignore[assignment]
         settled = False  # type: ignore[assignment]
 
@@ -335,7 +335,7 @@ SENSORS = {
 }
 
 
-def _with_sensor(problem: sm.Problem, sensor: str) -> sm.Problem:
+def _with_sensor(problem: sm.ManipulationProblem, sensor: str) -> sm.ManipulationProblem:
     if SENSORS[sensor] is None:
         return problem
     window, declared = SENSORS[sensor]
@@ -427,13 +427,13 @@ def test_a_shorter_filter_told_than_the_sensor_has_is_caught_before_harm():
 def test_a_sudden_stiff_spring_never_breaks_the_limit():
     problem = sm.load_problem("problems/triangle_goal_b.toml")
 
-    def spring(pose: pin.SE3) -> sm.Element:
+    def spring(pose: pin.SE3) -> sm.environment.Element:
         point = pose.translation
         return sm.LineSpring(
             point + np.array([0.1, 0.1, 0.0]) / np.sqrt(2), [0, 0, 0], 12000.0, 0.1
         )
 
-    from safe_manip.campaign import FaultPlan
+    from safe_manip.validation.campaign import FaultPlan
 
     outcome = closed_loop(problem, faults=FaultPlan(add_element_at=1.8, add_element=spring))
     _check(outcome)

@@ -69,6 +69,7 @@ from .parts import (
     N_VARS,
     ElasticEnergy,
     JointLimits,
+    Objective,
     ObjectiveTerm,
     PoseTask,
     QPConstraint,
@@ -285,7 +286,6 @@ def build_qp(
         alpha = stiffness_alpha(stiffness)
     if not np.isfinite(alpha) or alpha <= 0.0:
         alpha = DEFAULT_ALPHA
-    dt = config.dt
     K_s = symmetric_psd_part(stiffness) if stiffness_psd is None else stiffness_psd
     wrench = np.asarray(wrench, dtype=float)
 
@@ -313,45 +313,10 @@ def build_qp(
         jacobian,
     )
 
-    # Objective, in ξ after dividing by dt²: ½ ξᵀ H ξ + (c/dt) gᵀ ξ + ρ s, H and g the sums of
-    # the terms' quadratic models.
     terms = [term.objective(state) for term in (objectives or default_objectives())]
-    hessian = sum((term.H for term in terms[1:]), terms[0].H)
-    hessian = hessian + config.regularization * np.eye(N_TWIST)
-    gradient = sum((term.g for term in terms[1:]), terms[0].g)
-    step = min(1.0, config.task_gain * dt)
-    P = np.zeros((N_VARS, N_VARS))
-    P[:N_TWIST, :N_TWIST] = 0.5 * (hessian + hessian.T)
-    # A tiny curvature on the slack makes P positive definite (dual active-set solvers such
-    # as quadprog need it) without spoiling the exact ℓ1 penalty.
-    P[N_TWIST, N_TWIST] = config.regularization
-    # The quadratic's minimiser, the nominal twist ν = −(c/dt) H⁻¹ g, scaled as a whole into
-    # the speed bounds (less the excitation's share) rather than clipped per axis by the
-    # solver: the gripper then moves straight in pose space, translation and rotation in step,
-    # whatever bound binds — and stays on that line when it stops and resumes.
-    nominal = -(step / dt) * np.linalg.solve(P[:N_TWIST, :N_TWIST], gradient)
-    # (just inside the box, so that the bound is not degenerate-active at the optimum)
-    room = np.clip(bound - np.abs(shift), 0.0, speed_scale * bound) * (1.0 - 1e-3)
-    peak = np.abs(nominal)
-    scale = float(np.min(room[peak > 0] / peak[peak > 0], initial=1.0))
-    target = min(1.0, scale) * nominal + shift
-    q_cost = np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
-
-    # The constraint parts, stacked in order.
+    P, q_cost = _objective(terms, config, bound, shift, speed_scale)
     parts = default_constraints(robot is not None) if constraints is None else constraints
-    blocks: list[Rows] = []
-    part_rows: dict[str, slice] = {}
-    start = 0
-    for part in parts:
-        block = part.rows(state)
-        blocks.append(block)
-        part_rows[part.name] = slice(start, start + block.A.shape[0])
-        start += block.A.shape[0]
-    rows = Rows(
-        np.vstack([b.A for b in blocks]) if blocks else np.zeros((0, N_VARS)),
-        np.concatenate([b.lower for b in blocks]) if blocks else np.zeros(0),
-        np.concatenate([b.upper for b in blocks]) if blocks else np.zeros(0),
-    )
+    rows, part_rows = _stack(parts, state)
 
     limit = state.limit
     ub = np.append(box, np.inf)
@@ -373,3 +338,57 @@ def build_qp(
         gamma=limit.gamma,
         part_rows=part_rows,
     )
+
+
+def _objective(
+    terms: list[Objective],
+    config: ControllerConfig,
+    bound: np.ndarray,
+    shift: np.ndarray,
+    speed_scale: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """P (7, 7) and q (7,) of the Newton step on the terms' summed quadratic model.
+
+    In ξ after dividing by dt²: ½ ξᵀ H ξ + (c/dt) gᵀ ξ + ρ s, H and g the sums of the terms'.
+    """
+    dt = config.dt
+    hessian = sum((term.H for term in terms[1:]), terms[0].H)
+    hessian = hessian + config.regularization * np.eye(N_TWIST)
+    gradient = sum((term.g for term in terms[1:]), terms[0].g)
+    step = min(1.0, config.task_gain * dt)
+    P = np.zeros((N_VARS, N_VARS))
+    P[:N_TWIST, :N_TWIST] = 0.5 * (hessian + hessian.T)
+    # A tiny curvature on the slack makes P positive definite (dual active-set solvers such
+    # as quadprog need it) without spoiling the exact ℓ1 penalty.
+    P[N_TWIST, N_TWIST] = config.regularization
+    # The quadratic's minimiser, the nominal twist ν = −(c/dt) H⁻¹ g, scaled as a whole into
+    # the speed bounds (less the excitation's share) rather than clipped per axis by the
+    # solver: the gripper then moves straight in pose space, translation and rotation in step,
+    # whatever bound binds — and stays on that line when it stops and resumes.
+    nominal = -(step / dt) * np.linalg.solve(P[:N_TWIST, :N_TWIST], gradient)
+    # (just inside the box, so that the bound is not degenerate-active at the optimum)
+    room = np.clip(bound - np.abs(shift), 0.0, speed_scale * bound) * (1.0 - 1e-3)
+    peak = np.abs(nominal)
+    scale = float(np.min(room[peak > 0] / peak[peak > 0], initial=1.0))
+    target = min(1.0, scale) * nominal + shift
+    return P, np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
+
+
+def _stack(parts: Sequence[QPConstraint], state: TickState) -> tuple[Rows, dict[str, slice]]:
+    """The parts' rows stacked in order, and each part's slice of them."""
+    blocks: list[Rows] = []
+    part_rows: dict[str, slice] = {}
+    start = 0
+    for part in parts:
+        block = part.rows(state)
+        blocks.append(block)
+        part_rows[part.name] = slice(start, start + block.A.shape[0])
+        start += block.A.shape[0]
+    if not blocks:
+        return Rows(np.zeros((0, N_VARS)), np.zeros(0), np.zeros(0)), part_rows
+    rows = Rows(
+        np.vstack([b.A for b in blocks]),
+        np.concatenate([b.lower for b in blocks]),
+        np.concatenate([b.upper for b in blocks]),
+    )
+    return rows, part_rows

@@ -47,22 +47,22 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from .config import ControllerConfig, SensorConfig
-from .environment import Bushing, Element, LineSpring, Membrane, SpringEnvironment
-from .estimation import ProbeEstimator, StiffnessEstimator, make_estimator
-from .exceptions import InvalidArgumentError, SafeManipError
-from .loop import ClosedLoop, TickRecord
-from .manipulator import Status
-from .planning.solvers import (
+from ..config import ControllerConfig, SensorConfig
+from ..environment import Bushing, Element, LineSpring, Membrane, SpringEnvironment
+from ..estimation import ProbeEstimator, StiffnessEstimator, make_estimator
+from ..exceptions import InvalidArgumentError, SafeManipError
+from ..loop import ClosedLoop, TickRecord
+from ..manipulator import Status
+from ..planning.solvers import (
     OsqpWorkspace,
     SolveOutcome,
     SolveStatus,
     TickSolver,
     make_tick_solver,
 )
-from .problems import Problem
-from .robot import Puma560
-from .spatial import rotate_stiffness, stiffness_alpha, weighted_wrench_norm
+from ..problems import ManipulationProblem
+from ..robot import Puma560
+from ..spatial import rotate_stiffness, stiffness_alpha, weighted_wrench_norm
 
 __all__ = [
     "FAULTS",
@@ -529,7 +529,7 @@ class SafetyChecker:
 
 
 def closed_loop(
-    problem: Problem,
+    problem: ManipulationProblem,
     *,
     seed: int = 0,
     estimator: StiffnessEstimator | None = None,
@@ -819,7 +819,7 @@ class Trial:
     family: str
     fault: str
     fault_detail: dict[str, Any]
-    problem: Problem
+    problem: ManipulationProblem
     plan: FaultPlan
     reach: Reachability
 
@@ -964,7 +964,7 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
     elif fault == "estimate_near_zero":
         detail = {"factor": 1e-3}
 
-    problem = Problem(
+    problem = ManipulationProblem(
         name=f"campaign_{seed}_{index}",
         environment=environment,
         q0=q0,
