@@ -2,13 +2,17 @@
 
 Estimators share one interface (:class:`StiffnessEstimator`): the paper's initial probe
 (Algorithm 1's initialisation, :class:`ProbeEstimator`) and online recursive least squares on
-pose and wrench increments (:class:`RecursiveLeastSquares`).
+pose and wrench increments (:class:`RecursiveLeastSquares`), which is made of three parts: the
+least-squares fit (:class:`RlsFilter`), the change detector (:class:`ChangeDetector`) and the
+motion until the fit is ready (:class:`WarmupPolicy`).
 """
 
 from __future__ import annotations
 
 import abc
 from collections import deque
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -273,14 +277,8 @@ class LagCompensator:
 WARMUP_RETURN_RATE = 5.0
 
 
-class RecursiveLeastSquares(StiffnessEstimator):
-    r"""Online K from pose and wrench increments: recursive least squares with forgetting.
-
-    Each tick the reading passes through the estimator's own moving average
-    (``estimator_filter_window``) and the pose ζ (a small motion from the first pose, [m, rad])
-    through the sensor's and the estimator's, so both lag alike; the increments over ``lag`` ticks,
-    x = Δζ̄ and y = Δw, obey y = −K x. Multi-output RLS (REFERENCE.md) on the scaled regressor
-    S x (S = 1/excitation amplitude per axis, so every direction weighs alike):
+class RlsFilter:
+    r"""Multi-output recursive least squares with forgetting: y = Θᵀ x (REFERENCE.md).
 
     .. math::
 
@@ -288,28 +286,210 @@ class RecursiveLeastSquares(StiffnessEstimator):
         \Theta \leftarrow \Theta + g\,(y^T - x^T \Theta), \quad
         P \leftarrow (P - g x^T P) / \lambda,
 
-    with K̂ = −(Θᵀ) S. Against covariance wind-up in unexcited directions: no update while the
-    increment is too small to carry information, and trace(P) is capped at its initial value.
+    with trace(P) capped at 6 p₀ against covariance wind-up in unexcited directions.
+
+    Args:
+        forgetting: λ in (0, 1].
+        p0: initial (and reset) covariance p₀ I.
+        size: dimension n of x and y.
+    """
+
+    def __init__(self, forgetting: float, p0: float = 1e2, size: int = 6) -> None:
+        self.forgetting = forgetting
+        self.p0 = p0
+        self.P = p0 * np.eye(size)  #: covariance (n, n)
+        self.theta = np.zeros((size, size))  #: Θ (n, n)
+
+    def residual(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """y − Θᵀx: what the current estimate does not explain."""
+        return y - x @ self.theta
+
+    def update(self, x: np.ndarray, residual: np.ndarray) -> None:
+        """One RLS step with regressor ``x`` and its :meth:`residual`."""
+        Px = self.P @ x
+        gain = Px / (self.forgetting + float(x @ Px))
+        self.theta += np.outer(gain, residual)
+        self.P = (self.P - np.outer(gain, Px)) / self.forgetting
+        self.P = 0.5 * (self.P + self.P.T)
+        trace = float(np.trace(self.P))
+        if trace > 6.0 * self.p0:
+            self.P *= 6.0 * self.p0 / trace
+
+    def reset(self) -> None:
+        """P = p₀ I: new data outweigh the old (a new stiffness region)."""
+        self.P = self.p0 * np.eye(len(self.P))
+
+
+class ChangeVerdict(NamedTuple):
+    """What the :class:`ChangeDetector` makes of one increment.
+
+    Attributes:
+        skip: do not fit this increment (the onset of a step of the wrench).
+        change: a change of the environment: start exploring.
+        reset: reset the filter's covariance now.
+    """
+
+    skip: bool = False
+    change: bool = False
+    reset: bool = False
+
+
+class ChangeDetector:
+    """Change detection for the RLS estimate (a new stiffness region, Algorithm 2).
+
+    Each increment is first predicted with the current estimate; ρ, the ratio of the running
+    mean squares of the α-weighted prediction residual and of the α-weighted wrench increment
+    (over ~50 ms), is the fraction of the wrench changes the model fails to explain: ~0.01
+    (sensor noise) while the estimate fits, 0.3–0.7 after the gripper enters a region with
+    another constraint. A change is declared when ρ exceeds ``threshold`` and the residual is
+    also well above the sensor's noise (its slow running mean while the estimate fits) — where
+    the excitation is scaled down near the limit the increments are pure noise and ρ alone
+    means nothing.
+
+    A residual more than ``GATE`` times the change K̂ predicts (plus noise) is not fitted: it is
+    the onset of a step of the wrench itself (a contact made with preload, a spring snapping in)
+    passing through the filter, or a far stiffer environment; fitted, a step made K̂ ~30 000 N/m
+    and a robot holding still never corrected it. Either way exploring starts at once. A step
+    leaves the increments after ``flush`` of them; if they stay that large longer, the
+    environment really is that much stiffer, and they are fitted from then on.
+
+    Args:
+        threshold: ρ above which a change is declared.
+        rate: weight of one increment in the running means (dt / time constant).
+        flush: increments that straddle a change (the filters' window plus the lag).
+    """
+
+    def __init__(self, threshold: float, rate: float, flush: int) -> None:
+        self.threshold = threshold
+        self.rate = rate
+        self.flush = flush
+        self.residual_power = 0.0  # running mean square of the weighted residual [N²]
+        self.signal_power = 0.0  # running mean square of the weighted increment [N²]
+        self.noise_power = 0.0  # slow running mean square of the residual while settled [N²]
+        self.gated = 0  # consecutive increments skipped as a step of the wrench
+
+    @property
+    def misfit(self) -> float:
+        """ρ: fraction of the recent wrench changes the estimate fails to predict, in [0, ~1]."""
+        return self.residual_power / max(self.signal_power, 1e-300)
+
+    def observe(
+        self,
+        increment: np.ndarray,
+        residual: np.ndarray,
+        alpha: float,
+        *,
+        ready: bool,
+        exploring: bool,
+        fitting: bool,
+    ) -> ChangeVerdict:
+        """Track ρ with one increment and say what to do with it.
+
+        Args:
+            increment: the wrench increment y (6,).
+            residual: its part the estimate does not predict (6,).
+            alpha: α [m/rad] weighing moments.
+            ready: the estimate is past its warm-up.
+            exploring: a change is being re-identified.
+            fitting: in the second half of an exploration (the noise floor is re-learnt).
+        """
+        inv = 1.0 / alpha**2
+        rate = self.rate
+        power = float(residual[:3] @ residual[:3] + inv * (residual[3:] @ residual[3:]))
+        signal = float(increment[:3] @ increment[:3] + inv * (increment[3:] @ increment[3:]))
+        predicted = increment - residual
+        expected = float(predicted[:3] @ predicted[:3] + inv * (predicted[3:] @ predicted[3:]))
+        change = False
+        if ready and power > GATE**2 * (expected + self.noise_power):
+            self.gated += 1
+            change = self.gated == 1 and not exploring  # K̂ cannot explain it: slow down
+            if self.gated <= self.flush:
+                return ChangeVerdict(skip=True, change=change)
+        else:
+            self.gated = 0
+        self.residual_power += rate * (power - self.residual_power)
+        self.signal_power += rate * (signal - self.signal_power)
+        if not ready or exploring:
+            if fitting:
+                self.noise_power += rate * (self.residual_power - self.noise_power)
+            return ChangeVerdict(change=change)
+        misfit = self.misfit
+        if misfit < 0.5 * self.threshold:
+            self.noise_power += 0.02 * rate * (self.residual_power - self.noise_power)
+        elif misfit > self.threshold and self.residual_power > NOISE_FACTOR * self.noise_power:
+            return ChangeVerdict(change=True, reset=True)  # adapt at once: the old K̂ is gone
+        return ChangeVerdict(change=change)
+
+
+class WarmupPolicy:
+    """Until the estimate is ready: excite in place, scaled by the margin to the limit *now*.
+
+    The filtered reading is (N − 1)/2 ticks late: on a stiff hinge a 50-sample filter hid
+    14 N of the rotational excitation (campaign 2026 trial 832: 1.15 w_max). The wrench now is
+    the larger of the reading and the reading extrapolated along its own slope over the
+    filter's delay (exact on a ramp). Scaling the twist down leaves the robot off the
+    excitation's centre; the lost part of the excitation is replaced by a return towards the
+    start pose, so that a reading at (or past) the limit moves the robot back instead of
+    holding it there, without information, for good.
+
+    Args:
+        config: controller settings (``w_max``, ``safety_margin``, ``limit_length``,
+            ``sensor_filter_window``).
+        lag: ticks between the two readings of an increment.
+    """
+
+    def __init__(self, config: ControllerConfig, lag: int) -> None:
+        self.limit = (1.0 - config.safety_margin) * config.w_max
+        self.band = 0.2 * config.w_max
+        self.length = config.limit_length
+        self.delay = 0.5 * (config.sensor_filter_window - 1)  # [ticks]
+        self.lag = lag
+
+    def twist(
+        self,
+        reading: np.ndarray,
+        earlier: np.ndarray | None,
+        pose: np.ndarray,
+        excite: Callable[[float], np.ndarray],
+    ) -> np.ndarray:
+        """The warm-up twist (6,).
+
+        Args:
+            reading: the wrench as delivered (6,).
+            earlier: the reading ``lag`` ticks before, if there is one.
+            pose: the small motion from the start pose (6,) [m, rad].
+            excite: the excitation for a margin [N] to the limit.
+        """
+        candidates = [reading]
+        if self.delay > 0.0 and earlier is not None:
+            candidates.append(reading + (reading - earlier) * (self.delay / self.lag))
+        gap = self.limit - max(weighted_wrench_norm(w, self.length) for w in candidates)
+        twist = excite(gap)
+        lost = 1.0 - min(1.0, max(0.0, gap / self.band))
+        return twist - (lost * WARMUP_RETURN_RATE) * pose
+
+
+class RecursiveLeastSquares(StiffnessEstimator):
+    r"""Online K from pose and wrench increments: an :class:`RlsFilter`, a
+    :class:`ChangeDetector` and a :class:`WarmupPolicy`.
+
+    Each tick the reading passes through the estimator's own moving average
+    (``estimator_filter_window``) and the pose ζ (a small motion from the first pose, [m, rad])
+    through the sensor's and the estimator's, so both lag alike; the increments over ``lag``
+    ticks, x = Δζ̄ and y = Δw, obey y = −K x. The filter fits the scaled regressor S x
+    (S = 1/excitation amplitude per axis, so every direction weighs alike), with K̂ = −(Θᵀ) S.
+    No update is made while the increment is too small to carry information.
 
     While fewer than ``warmup`` updates have been made the estimator is not :attr:`ready` and
-    :meth:`probe_twist` returns the excitation alone (hold in place and excite), scaled down near
-    the wrench limit.
+    :meth:`probe_twist` follows the :class:`WarmupPolicy` (hold in place and excite).
 
-    **Change detection** (a new stiffness region, Algorithm 2). Each increment is first
-    predicted with the current estimate; ρ, the ratio of the running mean squares of the
-    α-weighted prediction residual and of the α-weighted wrench increment (over ~50 ms), is the
-    fraction of the wrench changes the model fails to explain: ~0.01 (sensor noise) while the
-    estimate fits, 0.3–0.7 after the gripper enters a region with another constraint. A change
-    is declared when ρ exceeds ``change_threshold`` and the residual is also well above the
-    sensor's noise (its slow running mean while the estimate fits) — where the excitation is
-    scaled down near the limit the increments are pure noise and ρ alone means nothing. Then
-    the covariance is reset (P = p₀I, so new data outweigh the old region's) at once — K̂ must
-    follow the new region for the limit's sake — and again once the increments that straddle
-    the change (the filter's window plus the lag) have passed, and the estimator is
-    :attr:`exploring` for ``estimator_settle`` seconds of updates: meanwhile the controller
-    slows the nominal motion to ``explore_speed`` of its bounds, so that the excitation
-    dominates the increments and K is re-identified just inside the new region (moving on at
-    full speed would cross a 15 mm region in 0.3 s, before any estimate could settle).
+    On a change (:class:`ChangeDetector`) the covariance is reset at once — K̂ must follow the
+    new region for the limit's sake — and again once the increments that straddle the change
+    (the filter's window plus the lag) have passed, and the estimator is :attr:`exploring` for
+    ``estimator_settle`` seconds of updates: meanwhile the controller slows the nominal motion to
+    ``explore_speed`` of its bounds, so that the excitation dominates the increments and K is
+    re-identified just inside the new region (moving on at full speed would cross a 15 mm region
+    in 0.3 s, before any estimate could settle).
 
     Args:
         config: controller settings: ``dt``, ``forgetting`` λ, ``estimator_lag`` [s],
@@ -334,29 +514,24 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._config = config
         self._projection = projection
         self._alpha = alpha
-        self._lambda = config.forgetting
         self._lag = max(1, round(config.estimator_lag / config.dt))
         self._warmup = max(1, round(config.estimator_warmup / config.dt))
         self._settle = max(1, round(config.estimator_settle / config.dt))
-        self._change_threshold = config.change_threshold
-        self._fit_rate = min(1.0, config.dt / FIT_TIME_CONSTANT)
-        self._residual_power = 0.0  # running mean square of the weighted residual [N²]
-        self._signal_power = 0.0  # running mean square of the weighted increment [N²]
-        self._noise_power = 0.0  # slow running mean square of the residual while settled [N²]
         self._explore_until = 0  # update count until which the estimator is exploring
         self._flush_until = -1  # update count at which the increments after a change are clean
-        self._gated = 0  # consecutive increments skipped as a step of the wrench
-        # Increments that mix both sides of a change: the sensor filter's window plus the lag.
         self._filters = _Filters(config)
+        # Increments that mix both sides of a change: the sensor filter's window plus the lag.
         self._flush = self._filters.window + self._lag
+        self.filter = RlsFilter(config.forgetting)  #: the least-squares fit
+        self.detector = ChangeDetector(  #: change detection
+            config.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
+        )
+        self.warmup = WarmupPolicy(config, self._lag)  #: the motion until ready
         self.changes = 0  #: changes of the environment detected so far
         self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
         self._scale = 1.0 / np.array(
             [config.excitation_amplitude] * 3 + [config.excitation_rotation] * 3
         )
-        self._p0 = 1e2
-        self._P = self._p0 * np.eye(6)
-        self._theta = np.zeros((6, 6))
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._lag + 1)
         self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)  # as delivered
         self._reference: pin.SE3 | None = None
@@ -396,14 +571,14 @@ class RecursiveLeastSquares(StiffnessEstimator):
     @property
     def misfit(self) -> float:
         """ρ: fraction of the recent wrench changes the estimate fails to predict, in [0, ~1]."""
-        return self._residual_power / max(self._signal_power, 1e-300)
+        return self.detector.misfit
 
     @property
     def uncertainty(self) -> float:
-        size = float(np.linalg.norm(self._theta))
+        size = float(np.linalg.norm(self.filter.theta))
         if size <= 1e-12:
             return 1.0
-        return float(np.sqrt(self._residual * np.trace(self._P)) / size)
+        return float(np.sqrt(self._residual * np.trace(self.filter.P)) / size)
 
     def excitation_twist(self, limit_gap: float) -> np.ndarray:
         """This tick's excitation (6,), scaled by the margin ``limit_gap`` [N] and uncertainty."""
@@ -416,31 +591,11 @@ class RecursiveLeastSquares(StiffnessEstimator):
         return scale * self._excitation.twist(self._tick)
 
     def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
-        """Excite in place, scaled by the margin to the limit of the wrench *now*.
-
-        The filtered reading is (N − 1)/2 ticks late: on a stiff hinge a 50-sample filter hid
-        14 N of the rotational excitation (campaign 2026 trial 832: 1.15 w_max). The wrench now
-        is the larger of two estimates: the running K̂ over the pose the filter has not caught
-        up with (as :class:`LagCompensator`; nothing while K̂ is still zero) and the reading
-        extrapolated along its own slope over the filter's delay (exact on a ramp). Scaling the
-        twist down leaves the robot off the excitation's centre; the lost part of the
-        excitation is replaced by a return towards the start pose, so that a reading at (or
-        past) the limit moves the robot back instead of holding it there, without information,
-        for good.
-        """
+        """Update with this tick, then the :class:`WarmupPolicy`'s twist."""
         self.update(pose, wrench)
-        limit = (1.0 - self._config.safety_margin) * self._config.w_max
+        earlier = self._readings[0] if len(self._readings) > self._lag else None
         reading = np.array(wrench, dtype=float)
-        candidates = [reading]
-        delay = 0.5 * (self._config.sensor_filter_window - 1)  # [ticks]
-        if delay > 0.0 and len(self._readings) > self._lag:
-            candidates.append(reading + (reading - self._readings[0]) * (delay / self._lag))
-        length = self._config.limit_length
-        gap = limit - max(weighted_wrench_norm(w, length) for w in candidates)
-        twist = self.excitation_twist(gap)
-        band = 0.2 * self._config.w_max
-        lost = 1.0 - min(1.0, max(0.0, gap / band))
-        return twist - (lost * WARMUP_RETURN_RATE) * self._pose_now
+        return self.warmup.twist(reading, earlier, self._pose_now, self.excitation_twist)
 
     def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
         self._tick += 1
@@ -458,76 +613,35 @@ class RecursiveLeastSquares(StiffnessEstimator):
         y = -(wrench - old_wrench)  # y = K x_physical = (K S⁻¹) x
         if float(x @ x) < 1e-6:  # no information in this increment: do not wind up P
             return
-        residual = y - x @ self._theta
-        if self._detect_change(y, residual):
+        residual = self.filter.residual(x, y)
+        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
+        verdict = self.detector.observe(
+            y,
+            residual,
+            alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha,
+            ready=self.ready,
+            exploring=self.exploring,
+            fitting=self._updates > self._explore_until - self._settle // 2,
+        )
+        if verdict.reset:
+            self.filter.reset()
+        if verdict.change:
+            self._explore_until = self._updates + self._settle
+            self._flush_until = self._updates + self._flush
+            self.changes += 1
+        if verdict.skip:
             return  # a step of the wrench, not a stiffness: nothing to fit
         if self._updates == self._flush_until:  # the data that straddled the change are out
-            self._P = self._p0 * np.eye(6)
-        Px = self._P @ x
-        gain = Px / (self._lambda + float(x @ Px))
-        self._theta += np.outer(gain, residual)
-        self._P = (self._P - np.outer(gain, Px)) / self._lambda
-        self._P = 0.5 * (self._P + self._P.T)
-        trace = float(np.trace(self._P))
-        if trace > 6.0 * self._p0:
-            self._P *= 6.0 * self._p0 / trace
+            self.filter.reset()
+        self.filter.update(x, residual)
         self._residual += 0.01 * (float(residual @ residual) - self._residual)
         self._updates += 1
-        K = self._theta.T * self._scale  # K = (K S⁻¹) S
+        K = self.filter.theta.T * self._scale  # K = (K S⁻¹) S
         if self._projection == "symmetric":
             K = 0.5 * (K + K.T)
         elif self._projection == "psd":
             K = symmetric_psd_part(K)
         self._K = K
-
-    def _detect_change(self, increment: np.ndarray, residual: np.ndarray) -> bool:
-        """Track ρ; on a change, reset the covariance and explore (see the class docstring).
-
-        Returns whether to skip the increment: a residual more than ``GATE`` times the change
-        K̂ predicts (plus noise) is not fitted. It is the onset of a step of the wrench itself
-        (a contact made with preload, a spring snapping in) passing through the filter, or a
-        far stiffer environment; fitted, a step made K̂ ~30 000 N/m and a robot holding still
-        never corrected it. Either way the estimator starts exploring (the robot slows down)
-        at once. A step leaves the increments after the filter's window plus the lag; if
-        they stay that large longer, the environment really is that much stiffer, and they
-        are fitted from then on (after the covariance reset that ends the flush).
-        """
-        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
-        inv = 1.0 / (alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha) ** 2
-        rate = self._fit_rate
-        power = float(residual[:3] @ residual[:3] + inv * (residual[3:] @ residual[3:]))
-        signal = float(increment[:3] @ increment[:3] + inv * (increment[3:] @ increment[3:]))
-        predicted = increment - residual
-        expected = float(predicted[:3] @ predicted[:3] + inv * (predicted[3:] @ predicted[3:]))
-        if self.ready and power > GATE**2 * (expected + self._noise_power):
-            self._gated += 1
-            if self._gated == 1 and not self.exploring:
-                self._start_exploring()  # something K̂ cannot explain: slow down at once
-                self.changes += 1
-            if self._gated <= self._flush:
-                return True
-        else:
-            self._gated = 0
-        self._residual_power += rate * (power - self._residual_power)
-        self._signal_power += rate * (signal - self._signal_power)
-        misfit = self.misfit
-        if not self.ready or self.exploring:
-            if self._updates > self._explore_until - self._settle // 2:  # the 2nd half: fitting
-                self._noise_power += rate * (self._residual_power - self._noise_power)
-            return False
-        if misfit < 0.5 * self._change_threshold:
-            self._noise_power += 0.02 * rate * (self._residual_power - self._noise_power)
-        elif misfit > self._change_threshold and (
-            self._residual_power > NOISE_FACTOR * self._noise_power
-        ):
-            self._P = self._p0 * np.eye(6)  # adapt at once: the old K̂ no longer holds
-            self._start_exploring()
-            self.changes += 1
-        return False
-
-    def _start_exploring(self) -> None:
-        self._explore_until = self._updates + self._settle
-        self._flush_until = self._updates + self._flush
 
 
 def make_estimator(config: ControllerConfig) -> StiffnessEstimator:

@@ -99,11 +99,11 @@ def test_rls_does_not_wind_up_without_excitation():
     for _ in range(CONFIG.estimator_filter_window + 50):  # let the increment window settle
         estimator.update(pose, _linear_wrench(pose))
     K_before = estimator.stiffness.copy()
-    trace_before = np.trace(estimator._P)
+    trace_before = np.trace(estimator.filter.P)
     for _ in range(5000):  # holding still: nothing to learn, nothing may grow
         estimator.update(pose, _linear_wrench(pose))
     assert np.array_equal(estimator.stiffness, K_before)
-    assert np.trace(estimator._P) <= max(trace_before, 6.0 * estimator._p0) + 1e-9
+    assert np.trace(estimator.filter.P) <= max(trace_before, 6.0 * estimator.filter.p0) + 1e-9
 
 
 def test_uncertainty_falls_as_the_estimate_improves():
@@ -368,5 +368,73 @@ def test_psd_projection_is_bitwise_the_hand_written_one():
         np.testing.assert_array_equal(symmetric_psd_part(K), _old_psd_projection(K))
     estimator = RecursiveLeastSquares(CONFIG, projection="psd")
     _drive(estimator, 1000)
-    raw = estimator._theta.T * estimator._scale  # the unprojected estimate of the last update
+    raw = estimator.filter.theta.T * estimator._scale  # the unprojected estimate of the last update
     np.testing.assert_array_equal(estimator.stiffness, _old_psd_projection(raw))
+
+
+# ---------------------------------------------------------------------- the RLS parts
+
+
+def test_rls_filter_recovers_a_linear_map_and_caps_its_covariance() -> None:
+    from safe_manip.estimation import RlsFilter
+
+    rng = np.random.default_rng(5)
+    truth = rng.normal(size=(6, 6))
+    rls = RlsFilter(forgetting=1.0)
+    for _ in range(1000):
+        x = rng.normal(size=6)
+        rls.update(x, rls.residual(x, x @ truth))
+    # the prior Θ = 0, weighted by 1/p0 = 0.01, biases the fit by ~0.01/N relative
+    np.testing.assert_allclose(rls.theta, truth, atol=1e-4)
+    assert np.trace(rls.P) <= 6.0 * rls.p0 + 1e-9
+    rls.reset()
+    np.testing.assert_array_equal(rls.P, rls.p0 * np.eye(6))
+
+
+def test_change_detector_declares_a_change_only_when_the_model_stops_fitting() -> None:
+    from safe_manip.estimation import ChangeDetector
+
+    rng = np.random.default_rng(6)
+    detector = ChangeDetector(threshold=0.1, rate=0.02, flush=5)
+    kwargs = {"ready": True, "exploring": False, "fitting": False}
+    for _ in range(500):  # the estimate explains the increments, up to noise
+        y = rng.normal(size=6)
+        verdict = detector.observe(y, 0.01 * rng.normal(size=6), 0.05, **kwargs)
+        assert verdict == (False, False, False)
+    assert detector.misfit < 0.01
+    changes = []
+    for _ in range(200):  # the environment changed: half of every increment is unexplained
+        y = rng.normal(size=6)
+        changes.append(detector.observe(y, 0.7 * y, 0.05, **kwargs).change)
+    assert any(changes)
+    assert detector.misfit > 0.1
+
+
+def test_change_detector_skips_the_onset_of_a_wrench_step() -> None:
+    from safe_manip.estimation import ChangeDetector
+
+    detector = ChangeDetector(threshold=0.1, rate=0.02, flush=3)
+    kwargs = {"ready": True, "exploring": False, "fitting": False}
+    small = np.full(6, 1e-3)
+    for _ in range(100):
+        detector.observe(small, 1e-4 * small, 0.05, **kwargs)
+    step = np.full(6, 5.0)  # 1000× the predicted change: a step, not a stiffness
+    verdicts = [detector.observe(step, step, 0.05, **kwargs) for _ in range(5)]
+    assert verdicts[0].skip  # do not fit it ...
+    assert verdicts[0].change  # ... and slow down at once
+    assert all(v.skip for v in verdicts[:3])
+    assert not verdicts[3].skip  # it persists: a stiffer environment, fitted from now on
+
+
+def test_warmup_policy_returns_towards_the_start_at_the_limit() -> None:
+    from safe_manip.estimation import WarmupPolicy
+
+    config = sm.ControllerConfig()
+    policy = WarmupPolicy(config, lag=10)
+    pose = np.array([0.002, 0.0, 0.0, 0.0, 0.0, 0.0])
+    excite = lambda gap: np.full(6, 0.01) * min(1.0, max(0.0, gap / 5.0))  # noqa: E731
+    free = policy.twist(np.zeros(6), None, pose, excite)
+    np.testing.assert_allclose(free, np.full(6, 0.01))  # far from the limit: excitation only
+    at_limit = policy.twist(np.array([config.w_max, 0, 0, 0, 0, 0]), None, pose, excite)
+    assert at_limit[0] < 0.0  # back towards the start pose
+    np.testing.assert_allclose(at_limit[1:], 0.0)
