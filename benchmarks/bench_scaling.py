@@ -200,7 +200,7 @@ def _fresh_controller(
     problem: sm.ManipulationProblem, traj: Trajectory, warmup: int
 ) -> sm.SafeManipulator:
     """A controller fed the recorded probe and ``warmup`` post-probe ticks."""
-    robot = sm.Puma560(tool=problem.tool)
+    robot = problem.make_robot()
     manip = sm.SafeManipulator(robot, problem.task_frame(robot) * problem.goal, problem.controller)
     for k in range(min(traj.n_probe + warmup, len(traj.q))):
         manip.step(traj.q[k], traj.wrench[k])

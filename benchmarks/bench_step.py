@@ -111,7 +111,7 @@ def bench_config(
     ticks: int | None,
 ) -> dict[str, Any]:
     """Replay ``traj`` through a fresh controller built with ``config``; time post-probe ticks."""
-    robot = sm.Puma560(tool=problem.tool)
+    robot = problem.make_robot()
     goal = problem.task_frame(robot) * problem.goal
     manip = sm.SafeManipulator(robot, goal, config)
     # qpsolvers warns on every tick a backend stops early; record them instead of printing.

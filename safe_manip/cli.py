@@ -14,7 +14,6 @@ import pinocchio as pin
 
 from .exceptions import SafeManipError
 from .problems import ManipulationProblem, load_problem
-from .robot import Puma560
 from .simulation import Episode, simulate
 
 
@@ -68,8 +67,9 @@ def _run(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
-    robot = Puma560(tool=problem.tool)
+    robot = problem.make_robot()
     print(f"{problem.name}: {problem.description}".strip())
+    print(f"  arm: {robot.n_joints} joints, end effector {robot.frame!r}")
     print(f"  elements: {', '.join(type(e).__name__ for e in problem.environment.elements)}")
     rest = pin.SE3.Identity()
     with np.printoptions(precision=3, suppress=True, linewidth=120):

@@ -185,6 +185,8 @@ def test_cli_reports_a_bad_problem_file(tmp_path, capsys):
 def test_cli_show(capsys):
     assert main(["show", "problems/line_spring.toml"]) == 0
     assert "stiffness" in capsys.readouterr().out
+    assert main(["show", "problems/panda_hinge.toml"]) == 0  # the problem's own arm
+    assert "7 joints, end effector 'panda_hand_tcp'" in capsys.readouterr().out
 
 
 def test_cli_run_with_estimator_options_writes_the_estimate_figure(tmp_path, capsys):
