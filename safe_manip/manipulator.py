@@ -161,7 +161,7 @@ class SafeManipulator:
         robot: the arm.
         goal: goal pose of the gripper in world (``pinocchio.SE3``).
         config: controller settings.
-        estimator: stiffness estimator; default the paper's probe.
+        estimator: stiffness estimator; default the one ``config.estimator`` names.
         constraints: extra constraint parts of the tick QP
             (:class:`~safe_manip.planning.parts.QPConstraint`), after the defaults.
         solver: the QP's tick solver (default from ``config.solver`` and ``config.fast_path``;

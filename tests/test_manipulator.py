@@ -162,3 +162,51 @@ def test_an_isolated_spike_is_rejected_and_a_lasting_jump_accepted():
     statuses = [manip.step(q, jumped).status for _ in range(5)]
     assert statuses[:3] == [sm.Status.HOLD_BAD_MEASUREMENT] * 3
     assert statuses[3] is not sm.Status.HOLD_BAD_MEASUREMENT
+
+
+# ---------------------------------------------------------------------- the parts are replaceable
+
+
+class _CountingSolver:
+    """A tick solver that forwards to the OSQP fast path and counts its calls."""
+
+    def __init__(self) -> None:
+        self.inner = sm.planning.solvers.make_tick_solver("osqp")
+        self.calls = 0
+
+    def solve(self, tick):
+        self.calls += 1
+        return self.inner.solve(tick)
+
+
+def test_a_given_tick_solver_and_constraint_are_used() -> None:
+    solver = _CountingSolver()
+
+    class NoMotionAlongX:
+        name = "no_x"
+
+        def rows(self, state):
+            A = np.zeros((1, 7))
+            A[0, 0] = 1.0
+            return sm.planning.parts.Rows(A, np.zeros(1), np.zeros(1))  # v_x = 0
+
+    robot = sm.Puma560()
+    goal = robot.fk(robot.qn) * pin.SE3(np.eye(3), np.array([0.02, 0.01, 0.0]))
+    config = sm.ControllerConfig(estimator="probe", lag_check=False)
+    manip = sm.SafeManipulator(robot, goal, config, solver=solver, constraints=[NoMotionAlongX()])
+    manip.estimator._K = np.diag([600.0, 600.0, 600.0, 3.0, 3.0, 3.0])
+    manip.estimator._ready = True
+    result = manip.step(robot.qn, np.zeros(6))
+    assert solver.calls == 1
+    assert "no_x" in result.problem.part_rows
+    assert abs(result.twist[0]) < 1e-9  # the constraint held ...
+    assert result.twist[1] > 0.0  # ... and the rest of the motion went on
+
+
+def test_planner_excludes_solver_and_constraints() -> None:
+    robot = sm.Puma560()
+    planner = sm.planning.planner.PotentialPlanner()
+    with pytest.raises(sm.InvalidArgumentError, match="planner"):
+        sm.SafeManipulator(robot, robot.fk(robot.qn), planner=planner, solver=_CountingSolver())
+    with pytest.raises(sm.InvalidArgumentError, match="solve"):
+        sm.SafeManipulator(robot, robot.fk(robot.qn), solver=object())  # type: ignore[arg-type]
