@@ -8,6 +8,7 @@ import pytest
 from conftest import random_pose
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from old_spatial import old_cross3, old_shift_stiffness, old_shift_wrench
 
 from safe_manip.eigenscrew import (
     AxisClass,
@@ -397,12 +398,6 @@ def test_screw_class():
 # ------------------------------------------------------------------------------------------
 
 
-def _old_cross3(a, b):
-    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
 def _old_cross(a, b):
     return np.array(
         [
@@ -413,23 +408,8 @@ def _old_cross(a, b):
     )
 
 
-def _old_shift_wrench(wrench, offset):
-    w = np.asarray(wrench, dtype=float)
-    return np.concatenate([w[:3], w[3:] + _old_cross3(offset, w[:3])])
-
-
-def _old_shift_stiffness(K, offset, wrench=None):
-    X = np.eye(6)
-    X[:3, 3:] = -pin.skew(np.asarray(offset, dtype=float))
-    K_b = X.T @ np.asarray(K, dtype=float) @ X
-    if wrench is not None:
-        f = np.asarray(wrench, dtype=float)[:3]
-        K_b[3:, 3:] -= pin.skew(f) @ pin.skew(np.asarray(offset, dtype=float))
-    return K_b
-
-
 def _old_moment(line):
-    return _old_cross3(line.point, line.direction)
+    return old_cross3(line.point, line.direction)
 
 
 def _old_plucker(line):
@@ -437,21 +417,21 @@ def _old_plucker(line):
 
 
 def _old_line_distance(a, b, parallel_tol=1e-9):
-    cross = _old_cross3(a.direction, b.direction)
+    cross = old_cross3(a.direction, b.direction)
     s = float(np.linalg.norm(cross))
     if s <= parallel_tol:
-        return float(np.linalg.norm(_old_cross3(a.direction, b.point - a.point)))
+        return float(np.linalg.norm(old_cross3(a.direction, b.point - a.point)))
     return abs(float(a.direction @ _old_moment(b) + b.direction @ _old_moment(a))) / s
 
 
 def _old_twist(screws, i):
     a, b = screws.vectors[:3, i], screws.vectors[3:, i] / screws.length_scale
-    return np.concatenate([a - _old_cross3(b, screws.center), b])
+    return np.concatenate([a - old_cross3(b, screws.center), b])
 
 
 def _old_wrench(screws, i):
     f, m = screws.vectors[:3, i], screws.vectors[3:, i] * screws.length_scale
-    return np.concatenate([f, m + _old_cross3(screws.center, f)])
+    return np.concatenate([f, m + old_cross3(screws.center, f)])
 
 
 def _old_sym3(M):
@@ -472,11 +452,11 @@ def _old_centre(Ks, K, wrench):
     if keep.all():
         return c
     N = U[:, ~keep]
-    K0 = _old_shift_stiffness(K, -c, wrench)
-    w0 = None if wrench is None else _old_shift_wrench(wrench, -c)
+    K0 = old_shift_stiffness(K, -c, wrench)
+    w0 = None if wrench is None else old_shift_wrench(wrench, -c)
     D0 = _old_sym3(K0[3:, 3:])
     E = np.stack(
-        [(_old_sym3(_old_shift_stiffness(K0, -u, w0)[3:, 3:]) - D0).ravel() for u in N.T], axis=1
+        [(_old_sym3(old_shift_stiffness(K0, -u, w0)[3:, 3:]) - D0).ravel() for u in N.T], axis=1
     )
     t = np.linalg.lstsq(E, -D0.ravel(), rcond=1e-10)[0]
     return np.asarray(c + N @ t, dtype=float)

@@ -12,6 +12,7 @@ import pytest
 from conftest import fd_gradient, fd_stiffness, random_pose
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from old_spatial import old_shift_stiffness, old_shift_wrench
 
 from safe_manip.environment import (
     Box,
@@ -210,31 +211,10 @@ def test_bad_pose_raises():
 # --------------------------------------------------------------------------------------------
 
 
-def _old_cross3(a, b):
-    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _old_shift_wrench(wrench, offset):
-    w = np.asarray(wrench, dtype=float)
-    return np.concatenate([w[:3], w[3:] + _old_cross3(offset, w[:3])])
-
-
-def _old_shift_stiffness(K, offset, wrench=None):
-    X = np.eye(6)
-    X[:3, 3:] = -pin.skew(np.asarray(offset, dtype=float))
-    K_b = X.T @ np.asarray(K, dtype=float) @ X
-    if wrench is not None:
-        f = np.asarray(wrench, dtype=float)[:3]
-        K_b[3:, 3:] -= pin.skew(f) @ pin.skew(np.asarray(offset, dtype=float))
-    return K_b
-
-
 def _old_at_gripper(pose, attachment_in_world, wrench_at_attachment, stiffness_at_attachment):
     offset = attachment_in_world - pose.translation  # attachment − gripper, world axes
-    wrench = _old_shift_wrench(wrench_at_attachment, offset)
-    stiffness = _old_shift_stiffness(stiffness_at_attachment, offset, wrench_at_attachment)
+    wrench = old_shift_wrench(wrench_at_attachment, offset)
+    stiffness = old_shift_stiffness(stiffness_at_attachment, offset, wrench_at_attachment)
     return wrench, stiffness
 
 

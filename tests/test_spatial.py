@@ -9,6 +9,15 @@ from conftest import fd_stiffness, random_pose
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from old_spatial import (
+    old_rotate_screw,
+    old_rotate_stiffness,
+    old_shift_stiffness,
+    old_shift_twist,
+    old_shift_wrench,
+    old_symmetric_psd_part,
+    old_twist_shift_matrix,
+)
 
 from safe_manip import planning
 from safe_manip.environment import LineSpring, SpringEnvironment
@@ -128,55 +137,6 @@ def test_alpha_has_units_of_length_per_radian(k_x, k_theta):
 # --------------------------------------------------------------------------------------------
 
 
-def _old_cross3(a, b):
-    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _old_shift_wrench(wrench, offset):
-    w = np.asarray(wrench, dtype=float)
-    return np.concatenate([w[:3], w[3:] + _old_cross3(offset, w[:3])])
-
-
-def _old_shift_twist(twist, offset):
-    t = np.asarray(twist, dtype=float)
-    return np.concatenate([t[:3] + _old_cross3(t[3:], offset), t[3:]])
-
-
-def _old_twist_shift_matrix(offset):
-    X = np.eye(6)
-    X[:3, 3:] = -pin.skew(np.asarray(offset, dtype=float))
-    return X
-
-
-def _old_shift_stiffness(K, offset, wrench=None):
-    X = _old_twist_shift_matrix(offset)
-    K_b = X.T @ np.asarray(K, dtype=float) @ X
-    if wrench is not None:
-        f = np.asarray(wrench, dtype=float)[:3]
-        K_b[3:, 3:] -= pin.skew(f) @ pin.skew(np.asarray(offset, dtype=float))
-    return K_b
-
-
-def _old_rotate_stiffness(K, rotation):
-    B = np.zeros((6, 6))
-    B[:3, :3] = rotation
-    B[3:, 3:] = rotation
-    return B @ np.asarray(K, dtype=float) @ B.T
-
-
-def _old_rotate_screw(vector, rotation):
-    v = np.asarray(vector, dtype=float)
-    return np.concatenate([rotation @ v[:3], rotation @ v[3:]])
-
-
-def _old_symmetric_psd_part(K):  # safe_manip.planning.qp before it re-exported spatial's
-    sym = 0.5 * (K + K.T)
-    values, vectors = np.linalg.eigh(sym)
-    return (vectors * np.maximum(values, 0.0)) @ vectors.T  # = np.clip(values, 0, None)
-
-
 def _screw_samples(n=400, seed=20261214):
     """Wrenches/twists, offsets, stiffnesses and rotations over six decades, fixed seed."""
     rng = np.random.default_rng(seed)
@@ -192,13 +152,13 @@ def _screw_samples(n=400, seed=20261214):
 def test_screw_shifts_are_bitwise_the_hand_written_ones():
     for vector, offset, K, _ in _screw_samples():
         np.testing.assert_array_equal(
-            shift_wrench(vector, offset), _old_shift_wrench(vector, offset)
+            shift_wrench(vector, offset), old_shift_wrench(vector, offset)
         )
-        np.testing.assert_array_equal(shift_twist(vector, offset), _old_shift_twist(vector, offset))
-        np.testing.assert_array_equal(twist_shift_matrix(offset), _old_twist_shift_matrix(offset))
-        np.testing.assert_array_equal(shift_stiffness(K, offset), _old_shift_stiffness(K, offset))
+        np.testing.assert_array_equal(shift_twist(vector, offset), old_shift_twist(vector, offset))
+        np.testing.assert_array_equal(twist_shift_matrix(offset), old_twist_shift_matrix(offset))
+        np.testing.assert_array_equal(shift_stiffness(K, offset), old_shift_stiffness(K, offset))
         np.testing.assert_array_equal(
-            shift_stiffness(K, offset, vector), _old_shift_stiffness(K, offset, vector)
+            shift_stiffness(K, offset, vector), old_shift_stiffness(K, offset, vector)
         )
 
 
@@ -206,31 +166,31 @@ def test_rotations_match_the_hand_written_ones():
     worst = 0.0
     for vector, _, K, R in _screw_samples():
         # B K Bᵀ: the same products on the same B, bit for bit.
-        np.testing.assert_array_equal(rotate_stiffness(K, R), _old_rotate_stiffness(K, R))
+        np.testing.assert_array_equal(rotate_stiffness(K, R), old_rotate_stiffness(K, R))
         # R v through Eigen instead of numpy: the sums are rounded differently (< 1e-15).
-        old = _old_rotate_screw(vector, R)
+        old = old_rotate_screw(vector, R)
         worst = max(worst, float(np.max(np.abs(rotate_screw(vector, R) - old)) / np.abs(old).max()))
     assert worst <= 1e-12
 
 
 def test_screw_functions_accept_sequences():
     offset, wrench = [0.1, -0.2, 0.3], [1.0, 2.0, 3.0, 0.4, 0.5, 0.6]
-    np.testing.assert_array_equal(shift_wrench(wrench, offset), _old_shift_wrench(wrench, offset))
-    np.testing.assert_array_equal(shift_twist(wrench, offset), _old_shift_twist(wrench, offset))
-    np.testing.assert_array_equal(twist_shift_matrix(offset), _old_twist_shift_matrix(offset))
+    np.testing.assert_array_equal(shift_wrench(wrench, offset), old_shift_wrench(wrench, offset))
+    np.testing.assert_array_equal(shift_twist(wrench, offset), old_shift_twist(wrench, offset))
+    np.testing.assert_array_equal(twist_shift_matrix(offset), old_twist_shift_matrix(offset))
     K = np.arange(36.0).reshape(6, 6)
     np.testing.assert_array_equal(
-        shift_stiffness(K, offset, wrench), _old_shift_stiffness(K, offset, wrench)
+        shift_stiffness(K, offset, wrench), old_shift_stiffness(K, offset, wrench)
     )
     R = pin.exp3(np.array([0.1, 0.2, 0.3]))
-    assert np.allclose(rotate_screw(wrench, R.tolist()), _old_rotate_screw(wrench, R), rtol=1e-15)
+    assert np.allclose(rotate_screw(wrench, R.tolist()), old_rotate_screw(wrench, R), rtol=1e-15)
 
 
 def test_shifted_results_are_fresh_arrays():
     wrench, offset = np.arange(6.0), np.array([0.1, 0.2, 0.3])
     a, b = shift_wrench(wrench, offset), shift_wrench(wrench, offset)
     a[:] = 0.0
-    np.testing.assert_array_equal(b, _old_shift_wrench(wrench, offset))
+    np.testing.assert_array_equal(b, old_shift_wrench(wrench, offset))
     np.testing.assert_array_equal(wrench, np.arange(6.0))
 
 
@@ -238,7 +198,7 @@ def test_symmetric_psd_part_is_bitwise_the_qp_one_and_the_only_one():
     rng = np.random.default_rng(20261215)
     for _ in range(300):
         K = rng.normal(size=(6, 6)) * 10.0 ** rng.uniform(-3.0, 4.0)
-        np.testing.assert_array_equal(symmetric_psd_part(K), _old_symmetric_psd_part(K))
+        np.testing.assert_array_equal(symmetric_psd_part(K), old_symmetric_psd_part(K))
     K = np.diag([3.0, -1.0, 0.0, 2.0, -5.0, 1.0])
     assert np.allclose(symmetric_psd_part(K), np.diag([3.0, 0.0, 0.0, 2.0, 0.0, 1.0]))
     assert qp.symmetric_psd_part is symmetric_psd_part
