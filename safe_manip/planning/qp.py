@@ -51,6 +51,15 @@ reduce the wrench as fast as the trust region allows instead of failing.
 **Speed bounds** ``|v_i| <= v_max``, ``|ω_i| <= ω_max`` are box bounds on ξ. The Newton step's
 twist is scaled as a whole to fit them (not clipped per axis), so the gripper moves along a
 straight line in pose space.
+
+**Joint limits** (with a robot): ``lower <= M(q) ξ <= upper`` with M the map
+:meth:`~safe_manip.arm.Arm.twist_to_qdot` applies, for the joints whose position or speed limit
+the tick could reach (:meth:`~safe_manip.arm.Arm.joint_rows`), so the gripper slides along a
+joint limit instead of the final scaling stopping it.
+
+**Made of parts.** The objective is the sum of its terms' quadratic models and the rows are the
+constraint parts' rows, stacked (:mod:`safe_manip.planning.parts`): the wrench limit, the trust
+region and the joint limits above by default, any user part after them.
 """
 
 from __future__ import annotations
