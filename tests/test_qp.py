@@ -301,3 +301,24 @@ def test_daqp_fast_path_matches_the_osqp_fast_path(recorded_ticks):
         assert b.status is SolveStatus.OPTIMAL
         worst = max(worst, float(np.abs(a.twist - b.twist).max()))
     assert worst <= 1e-6
+
+
+@pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="pip install daqp")
+def test_a_fallback_chain_answers_the_ticks_osqp_fails(recorded_ticks):
+    """The OSQP fast path fails on a few degenerate recorded ticks (the strict xfails above);
+    ``FallbackSolver(OsqpWorkspace(), DaqpWorkspace())`` answers every tick, and where OSQP
+    succeeds the chain's answer is OSQP's own."""
+    from safe_manip.planning.solvers import DaqpWorkspace, FallbackSolver
+
+    alone, chain = OsqpWorkspace(), FallbackSolver(OsqpWorkspace(), DaqpWorkspace())
+    failed = 0
+    for tick in recorded_ticks:
+        first = alone.solve(tick)
+        answer = chain.solve(tick)
+        assert answer.status is not SolveStatus.FAILED
+        if first.status is SolveStatus.FAILED:
+            failed += 1
+            assert "fallback 1 (DaqpWorkspace)" in answer.message
+        else:
+            np.testing.assert_allclose(answer.twist, first.twist, atol=1e-12)
+    assert failed >= 1  # the chain was exercised (the xfails above count the failures)

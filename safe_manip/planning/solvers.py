@@ -431,6 +431,37 @@ class ReferenceSolver:
         return solve_reference(tick, self.solver, **self.settings)
 
 
+class FallbackSolver:
+    """Tick solvers tried in turn: the first answer that is not ``FAILED`` is used.
+
+    An opt-in fallback chain (the default fast paths hold still on a failure): e.g.
+    ``FallbackSolver(OsqpWorkspace(), DaqpWorkspace())`` answers the rare degenerate ticks on which
+    ADMM runs out of iterations with DAQP's exact active-set solve. Every answer is verified by
+    its own solver as usual; the outcome's message names the fallback used and why.
+
+    Args:
+        solvers: the chain, first choice first (at least one).
+    """
+
+    def __init__(self, *solvers: TickSolver) -> None:
+        if not solvers or not all(isinstance(s, TickSolver) for s in solvers):
+            raise InvalidArgumentError("solvers", "must be one or more tick solvers")
+        self.solvers = solvers
+
+    def solve(self, tick: TickQP) -> SolveOutcome:
+        outcome = self.solvers[0].solve(tick)
+        spent = outcome.solve_time
+        for i, solver in enumerate(self.solvers[1:], start=1):
+            if outcome.status is not SolveStatus.FAILED:
+                break
+            why = outcome.message
+            outcome = solver.solve(tick)
+            spent += outcome.solve_time
+            outcome.solve_time = spent
+            outcome.message = outcome.message or f"fallback {i} ({type(solver).__name__}): {why}"
+        return outcome
+
+
 #: Fast tick solvers by backend name: persistent workspaces or direct calls.
 FAST_SOLVERS: dict[str, Callable[[], TickSolver]] = {"osqp": OsqpWorkspace}
 if _daqp is not None:
