@@ -200,6 +200,7 @@ class Arm:
         self._posture_gain = as_positive(posture_gain, "posture_gain", allow_zero=True)
         self._damping_threshold = as_positive(damping_threshold, "damping_threshold")
         self._max_damping = as_positive(max_damping, "max_damping")
+        self._last_inverse: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ construction
 
@@ -445,7 +446,20 @@ class Arm:
     # ------------------------------------------------------------------ differential IK
 
     def _scaled_inverse(self, J_s: np.ndarray) -> np.ndarray:
-        """(n, 6) J_sᵀ (J_s J_sᵀ + λ² I)⁻¹, variable damping λ (J_s⁻¹ when λ = 0 and n = 6)."""
+        """(n, 6) J_sᵀ (J_s J_sᵀ + λ² I)⁻¹, variable damping λ (J_s⁻¹ when λ = 0 and n = 6).
+
+        A tick asks for it twice with the same Jacobian (the QP's joint-limit rows, then
+        :meth:`twist_to_qdot`): the last one is kept and reused when J_s is the same.
+        """
+        last = self._last_inverse
+        if last is not None and np.array_equal(J_s, last[0]):
+            return last[1]
+        inverse = self._compute_scaled_inverse(J_s)
+        inverse.setflags(write=False)
+        self._last_inverse = (J_s.copy(), inverse)
+        return inverse
+
+    def _compute_scaled_inverse(self, J_s: np.ndarray) -> np.ndarray:
         sigma_min = float(np.linalg.svd(J_s, compute_uv=False)[-1])
         eps = self._damping_threshold
         if sigma_min >= eps:

@@ -111,17 +111,7 @@ FAULTS = (
 )
 
 #: Faults of the stiffness estimate: the controller sees a distorted K̂ (:class:`WrappedEstimator`).
-ESTIMATE_FAULTS = frozenset(
-    {
-        "stiffness_x0.1",
-        "stiffness_x10",
-        "estimate_blind",
-        "estimate_rotated",
-        "estimate_other_region",
-        "estimate_frozen",
-        "estimate_near_zero",
-    }
-)
+ESTIMATE_FAULTS = frozenset(f for f in FAULTS if f.startswith(("stiffness_x", "estimate_")))
 
 #: Faults under which a clearly reachable goal must still be reached: they neither change the
 #: environment nor bias the measurement for good (a bias, or a new spring, can make the goal
