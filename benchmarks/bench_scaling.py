@@ -191,7 +191,7 @@ def instrumented(manip: sm.SafeManipulator, timer: StageTimer) -> Iterator[list[
 def configure(problem: sm.ManipulationProblem, setup: str) -> sm.ManipulationProblem:
     """``problem`` as the setup names it (see :data:`SETUPS`)."""
     if setup == "paper setup":  # as notebooks/paper_reproduction.ipynb runs the paper
-        controller = problem.controller.replace(estimator="probe", wrench_filter_window=1)
+        controller = problem.controller.replace(estimator={"kind": "probe", "filter_window": 1})
         return problem.replace(sensor=sm.SensorConfig(), controller=controller)
     return problem
 
@@ -284,7 +284,7 @@ def bench_stages(problem: sm.ManipulationProblem, traj: Trajectory, warmup: int)
         "share_of_mean": float(rest.mean() / total.mean()),
     }
     return {
-        "estimator": problem.controller.estimator,
+        "estimator": problem.controller.estimator.kind,
         "ticks": len(ticks),
         "warmup": warmup,
         "statuses": dict(sorted(statuses.items())),

@@ -167,8 +167,8 @@ def _replay(
     step_us = step_ns / 1e3
     solve_us = solve_s * 1e6
     return {
-        "solver": config.solver,
-        "fast_path": config.fast_path,
+        "solver": config.planning.solver,
+        "fast_path": config.planning.fast_path,
         "ticks": n,
         "warmup": first - start,
         "step_us": _percentiles(step_us),
@@ -209,14 +209,14 @@ def bench_simulate(name: str, repeats: int) -> dict[str, Any]:
 def configurations(base: sm.ControllerConfig, solvers: list[str]) -> dict[str, Any]:
     """Label -> ControllerConfig for the fast path and each installed reference backend."""
     configs = {
-        "osqp-fast": dataclasses.replace(base, solver="osqp", fast_path=True),
-        "osqp": dataclasses.replace(base, solver="osqp", fast_path=False),
+        "osqp-fast": base.replace(planning={"solver": "osqp", "fast_path": True}),
+        "osqp": base.replace(planning={"solver": "osqp", "fast_path": False}),
     }
     if "daqp" in qpsolvers.available_solvers:  # the other fast path: DAQP called directly
-        configs["daqp-fast"] = dataclasses.replace(base, solver="daqp", fast_path=True)
+        configs["daqp-fast"] = base.replace(planning={"solver": "daqp", "fast_path": True})
     for solver in solvers:
         if solver in qpsolvers.available_solvers:
-            configs[solver] = dataclasses.replace(base, solver=solver, fast_path=False)
+            configs[solver] = base.replace(planning={"solver": solver, "fast_path": False})
     return configs
 
 

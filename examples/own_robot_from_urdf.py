@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 import safe_manip as sm
+from safe_manip.config import SafetyConfig
 
 HERE = Path(__file__).resolve().parent
 DT = 1e-3  # [s]: a 1 kHz loop
@@ -43,7 +44,9 @@ def main() -> None:
     # The goal: 8 cm along the task frame's x, the soft direction: 32 N on this spring, more
     # than the limit allows, so the controller must stop short of it (near 6 cm).
     goal = start * pin.SE3(np.eye(3), np.array([0.08, 0.0, 0.0]))
-    config = sm.ControllerConfig(dt=DT, w_max=25.0, stiffness_bound=25000.0)
+    # The declared bounds the guarantee rests on: the limit and the stiffest spring it may meet.
+    safety = SafetyConfig(w_max=25.0, stiffness_bound=25000.0)
+    config = sm.ControllerConfig(dt=DT, safety=safety)
     controller = sm.SafeManipulator(arm, goal, config)
 
     peak = 0.0
@@ -51,7 +54,7 @@ def main() -> None:
         wrench = measure_wrench(q)  # your sensor
         result = controller.step(q, wrench)  # one control tick
         q = q + result.qdot * DT  # your robot
-        ratio = np.linalg.norm(np.r_[wrench[:3], wrench[3:] / config.limit_length]) / 25.0
+        ratio = np.linalg.norm(np.r_[wrench[:3], wrench[3:] / config.safety.limit_length]) / 25.0
         peak = max(peak, ratio)
         if tick % 500 == 0:
             moved = np.linalg.norm(arm.fk(q).translation - start.translation)

@@ -5,7 +5,8 @@ Manipulation in Flexible Unknown Environments", on any Pinocchio arm (the PUMA 5
 with a per-tick safe QP solved by OSQP through qpsolvers.
 
 The names here are what a user of the controller needs (DESIGN.md §4). The rest lives in its
-subpackages: :mod:`safe_manip.planning` (the tick QP, its parts, solvers and planners),
+subpackages: :mod:`safe_manip.config` (the settings' component records),
+:mod:`safe_manip.planning` (the tick QP, its parts, solvers and planners),
 :mod:`safe_manip.estimation`, :mod:`safe_manip.exploration`, :mod:`safe_manip.eigenscrew`,
 :mod:`safe_manip.constraints`, :mod:`safe_manip.safety`, :mod:`safe_manip.loop`,
 :mod:`safe_manip.recording`, :mod:`safe_manip.sensing`, :mod:`safe_manip.validation` (the
@@ -14,6 +15,7 @@ safety campaign).
 
 from . import (
     atlas,
+    config,
     constraints,
     eigenscrew,
     environment,
@@ -76,6 +78,7 @@ __all__ = [
     "__version__",
     "atlas",
     "classify",
+    "config",
     "constraints",
     "eigenscrew",
     "eigenscrews",

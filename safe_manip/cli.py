@@ -25,7 +25,7 @@ def _format_summary(episode: Episode, problem: ManipulationProblem) -> str:
         f"  final error       {1e3 * s['final_position_error_m']:.3f} mm, "
         f"{s['final_orientation_error_rad']:.4f} rad",
         f"  max ‖Γ₆w‖/w_max   {s['max_wrench_ratio']:.4f}  (force only "
-        f"{s['max_force_ratio']:.4f}; limit {problem.controller.w_max:g} N)",
+        f"{s['max_force_ratio']:.4f}; limit {problem.controller.safety.w_max:g} N)",
         f"  max element force {s['max_element_force_N']:.2f} N",
         f"  K estimate error  {100 * s['final_stiffness_error']:.1f} % (α-weighted, at the end)",
         f"  ticks             {s['ticks']} ({s['duration_s']:.3f} s simulated)",

@@ -1,11 +1,22 @@
-"""Validated configuration records: the controller's and the force sensor's settings."""
+"""Validated configuration records: the controller's settings, grouped by component, and the
+force sensor's.
+
+:class:`ControllerConfig` holds the control period and one frozen record per component of the
+controller: the declared assumptions the safety guarantee rests on (:class:`SafetyConfig`), the
+tick's planner and QP (:class:`PlanningConfig`), the stiffness estimator (:class:`EstimatorConfig`),
+the excitation (:class:`ExcitationConfig`) and the measurement guard (:class:`GuardConfig`). Every
+field is validated on creation. Change a few fields with :meth:`ControllerConfig.replace`::
+
+    config = ControllerConfig().replace(safety={"w_max": 20.0}, estimator={"kind": "probe"})
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .exceptions import InvalidArgumentError
 
@@ -33,14 +44,53 @@ def _check_range(
     object.__setattr__(obj, name, value)
 
 
+def _check_positive(obj: Any, *names: str) -> None:
+    for name in names:
+        _check_range(obj, name, 0.0, math.inf, low_open=True, high_open=True)
+
+
+def _check_integer(obj: Any, name: str, low: int) -> None:
+    value = getattr(obj, name)
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise InvalidArgumentError(name, f"must be an integer >= {low}, got {value!r}")
+
+
+def _check_choice(obj: Any, name: str, allowed: tuple[str, ...]) -> None:
+    if getattr(obj, name) not in allowed:
+        raise InvalidArgumentError(name, f"must be one of {allowed}, got {getattr(obj, name)!r}")
+
+
+def _check_bool(obj: Any, *names: str) -> None:
+    for name in names:
+        if not isinstance(getattr(obj, name), bool):
+            raise InvalidArgumentError(name, f"must be a bool, got {getattr(obj, name)!r}")
+
+
+class _Record:
+    """``replace`` for the frozen records below."""
+
+    def replace(self, **changes: Any) -> Any:
+        """A copy with ``changes`` applied (and validated)."""
+        try:
+            return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+        except TypeError as exc:  # an unknown field: name it
+            known = [f.name for f in dataclasses.fields(self)]  # type: ignore[arg-type]
+            unknown = sorted(set(changes) - set(known))
+            if not unknown:
+                raise
+            raise InvalidArgumentError(
+                unknown[0], f"is not a field of {type(self).__name__} (fields: {known})"
+            ) from exc
+
+
 @dataclass(frozen=True)
-class ControllerConfig:
-    """Settings of :class:`~safe_manip.SafeManipulator` (every field validated on creation).
+class SafetyConfig(_Record):
+    """The wrench limit and the declared assumptions its guarantee rests on
+    (:mod:`safe_manip.safety`; DESIGN.md §6).
 
     Attributes:
-        dt: control period [s] (the paper's 1 kHz loop).
         w_max: the wrench limit ‖[f; m/L]‖ <= w_max [N] on the wrench at the gripper (Eq. 10
-            in a fixed metric, see :mod:`safe_manip.safety`).
+            in a fixed metric).
         limit_length: L [m] of the limit's metric: a moment m counts as the force m/L, the
             force that would exert it at L from the grasp. 0.1 m (the default tool's length)
             is of the size of the grasped objects' lever arms (10–150 mm here).
@@ -56,11 +106,44 @@ class ControllerConfig:
             (declared).
         environment_speed: how fast the environment may move by itself [m/s in the limit's
             metric] (declared; 0 for a static environment).
-        planning_metric: the metric of the QP's *planning* limit: ``"fixed"`` (the limit's own
-            metric) or ``"paper"`` (the paper's Γ₆ with α̂ of the estimate, to reproduce it).
-            The safety bound always uses the fixed metric.
         lag_check: start with a 1 mm step and a hold that tests the declared filter and delay
             (:class:`~safe_manip.safety.LagCheck`).
+    """
+
+    w_max: float = 25.0
+    limit_length: float = 0.1
+    stiffness_bound: float = 25000.0
+    noise_bound: float = 0.5
+    sensor_filter_window: int = 1
+    sensor_delay: int = 0
+    command_latency: int = 0
+    environment_speed: float = 0.0
+    lag_check: bool = True
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "w_max", "limit_length", "stiffness_bound")
+        _check_range(self, "noise_bound", 0.0, math.inf, high_open=True)
+        _check_range(self, "environment_speed", 0.0, math.inf, high_open=True)
+        _check_integer(self, "sensor_filter_window", 1)
+        _check_integer(self, "sensor_delay", 0)
+        _check_integer(self, "command_latency", 0)
+        _check_bool(self, "lag_check")
+
+
+@dataclass(frozen=True)
+class PlanningConfig(_Record):
+    """The tick's planner: the safe QP (:mod:`safe_manip.planning`) or the potential field.
+
+    Attributes:
+        planner: ``"qp"`` (the per-tick safe QP) or ``"potential"`` (the paper's potential
+            field, Algorithm 1, as a baseline).
+        solver: a ``qpsolvers`` backend name; ``"osqp"`` by default.
+        fast_path: with ``solver == "osqp"``, keep a persistent OSQP workspace and update it each
+            tick instead of a fresh setup through qpsolvers; with ``solver == "daqp"``, call
+            DAQP directly (the fastest exact solve of the tick, see the README's benchmark).
+        metric: the metric of the QP's *planning* limit: ``"fixed"`` (the limit's own metric)
+            or ``"paper"`` (the paper's Γ₆ with α̂ of the estimate, to reproduce it). The
+            safety bound always uses the fixed metric.
         safety_margin: fraction of ``w_max`` the QP plans below (the planning limit is
             (1 − margin)·w_max); the guarantee itself does not rely on it.
         barrier_gamma: if set, the discrete-time barrier h(w⁺) >= (1 − γ) h(w_e) with
@@ -80,63 +163,14 @@ class ControllerConfig:
             [m²·N]; its radius of influence.
         goal_tolerance: stopping rule task(ζ) < ε² with ε [m] on the α-weighted pose error
             (Algorithm 1).
-        planner: ``"qp"`` (the per-tick safe QP) or ``"potential"`` (the paper's potential
-            field, Algorithm 1, as a baseline).
-        solver: a ``qpsolvers`` backend name; ``"osqp"`` by default.
-        fast_path: with ``solver == "osqp"``, keep a persistent OSQP workspace and update it each
-            tick instead of a fresh setup through qpsolvers; with ``solver == "daqp"``, call
-            DAQP directly (the fastest exact solve of the tick, see the README's benchmark).
-        probe_amplitude: size of each translational probe motion [m] (Algorithm 1's
-            initialisation).
-        probe_rotation: size of each rotational probe motion [rad].
-        probe_duration: duration of each probe motion [s] (the paper's dt = 0.4 s).
-        estimator: ``"rls"`` (online recursive least squares, default) or ``"probe"`` (the
-            paper's initial probe, then K fixed).
-        estimator_projection: ``"none"``, ``"symmetric"`` or ``"psd"`` projection of the RLS
-            estimate.
-        forgetting: RLS forgetting factor λ per update, in (0, 1]; memory ≈ 1/(1 − λ) ticks.
-        estimator_lag: span of the pose and wrench increments the RLS fits [s].
-        estimator_warmup: RLS updates [s of ticks] before the estimate is used; until then
-            the robot holds in place and excites.
-        change_threshold: fraction ρ of the recent wrench changes the RLS estimate may fail
-            to predict before a change of the environment is declared (then the covariance is
-            reset and the robot re-identifies K in place), in (0, inf); ``inf`` disables it.
-        estimator_settle: how long [s of updates] the robot slows down and excites after a
-            detected change.
-        explore_speed: fraction of the speed bounds the nominal motion keeps meanwhile, in
-            [0, 1]: enough to leave the boundary (where the excitation would straddle both
-            regions), slow enough for the excitation to dominate the increments.
-        planning_filter_window: length of the controller's moving average of the readings for
-            the QP's linearisation point [samples]; its lag is undone with K̂.
-        estimator_filter_window: length of the controller's own moving average of the readings
-            for the estimator [samples] (the paper's 200-point filter was in its own loop); the
-            estimator filters poses alike. The safety bound reads the readings unfiltered.
-        excitation: excitation generator: ``"multisine"``, ``"prbs"``, ``"axis"`` or ``"none"``.
-        excitation_amplitude: translational excitation amplitude [m].
-        excitation_rotation: rotational excitation amplitude [rad].
-        excitation_floor: smallest fraction of the excitation kept once K is known, so a change
-            of stiffness region is still noticed, in [0, 1].
-        classify_period: how often the stiffness estimate is added to the atlas and
-            classified (Algorithm 2) [s]; decimated to keep ``step()`` within its budget.
-        max_wrench_jump: change of the measured force between two ticks [N] beyond which a
-            reading is rejected as a spike (and the moment's, × 0.1 m); an elastic environment
-            moved by one tick changes by ~0.25 N at most at the default speeds.
-        sensor_range: largest plausible reading of any wrench channel [N or N·m]; a reading
-            beyond it is treated as a bad measurement (saturated or corrupt sensor).
-        raise_on_bad_input: raise instead of holding still when a measurement is bad.
+        filter_window: length of the controller's moving average of the readings for the QP's
+            linearisation point [samples]; its lag is undone with K̂.
     """
 
-    dt: float = 1e-3
-    w_max: float = 25.0
-    limit_length: float = 0.1
-    stiffness_bound: float = 25000.0
-    noise_bound: float = 0.5
-    sensor_filter_window: int = 1
-    sensor_delay: int = 0
-    command_latency: int = 0
-    environment_speed: float = 0.0
-    planning_metric: str = "fixed"
-    lag_check: bool = True
+    planner: str = "qp"
+    solver: str = "osqp"
+    fast_path: bool = True
+    metric: str = "fixed"
     safety_margin: float = 0.05
     barrier_gamma: float | None = None
     kappa: float = 1e-5
@@ -148,104 +182,269 @@ class ControllerConfig:
     slack_weight: float = 100.0
     barrier_rho: float = 2e-6
     goal_tolerance: float = 5e-4
-    planner: str = "qp"
-    solver: str = "osqp"
-    fast_path: bool = True
+    filter_window: int = 20
+
+    def __post_init__(self) -> None:
+        _check_choice(self, "planner", PLANNERS)
+        if not isinstance(self.solver, str) or not self.solver:
+            raise InvalidArgumentError(
+                "solver", f"must be a qpsolvers backend name, got {self.solver!r}"
+            )
+        _check_bool(self, "fast_path")
+        _check_choice(self, "metric", PLANNING_METRICS)
+        _check_range(self, "safety_margin", 0.0, 1.0, high_open=True)
+        if self.barrier_gamma is not None:
+            _check_range(self, "barrier_gamma", 0.0, 1.0, low_open=True)
+        _check_range(self, "kappa", 0.0, math.inf, high_open=True)
+        _check_positive(
+            self,
+            "task_gain",
+            "max_linear_speed",
+            "max_angular_speed",
+            "regularization",
+            "wrench_trust_region",
+            "slack_weight",
+            "barrier_rho",
+            "goal_tolerance",
+        )
+        _check_integer(self, "filter_window", 1)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig(_Record):
+    """The stiffness estimator (:mod:`safe_manip.estimation`) and the atlas it feeds.
+
+    Attributes:
+        kind: ``"rls"`` (online recursive least squares, default) or ``"probe"`` (the paper's
+            initial probe, then K fixed).
+        projection: ``"none"``, ``"symmetric"`` or ``"psd"`` projection of the RLS estimate.
+        forgetting: RLS forgetting factor λ per update, in (0, 1]; memory ≈ 1/(1 − λ) ticks.
+        lag: span of the pose and wrench increments the RLS fits [s].
+        warmup: RLS updates [s of ticks] before the estimate is used; until then the robot
+            holds in place and excites.
+        change_threshold: fraction ρ of the recent wrench changes the RLS estimate may fail
+            to predict before a change of the environment is declared (then the covariance is
+            reset and the robot re-identifies K in place), in (0, inf); ``inf`` disables it.
+        settle: how long [s of updates] the robot slows down and excites after a detected
+            change.
+        explore_speed: fraction of the speed bounds the nominal motion keeps meanwhile, in
+            [0, 1]: enough to leave the boundary (where the excitation would straddle both
+            regions), slow enough for the excitation to dominate the increments.
+        filter_window: length of the controller's own moving average of the readings for the
+            estimator [samples] (the paper's 200-point filter was in its own loop); the
+            estimator filters poses alike. The safety bound reads the readings unfiltered.
+        probe_amplitude: size of each translational probe motion [m] (Algorithm 1's
+            initialisation).
+        probe_rotation: size of each rotational probe motion [rad].
+        probe_duration: duration of each probe motion [s] (the paper's dt = 0.4 s).
+        classify_period: how often the stiffness estimate is added to the atlas and
+            classified (Algorithm 2) [s]; decimated to keep ``step()`` within its budget.
+    """
+
+    kind: str = "rls"
+    projection: str = "none"
+    forgetting: float = 0.998
+    lag: float = 0.02
+    warmup: float = 1.0
+    change_threshold: float = 0.2
+    settle: float = 0.8
+    explore_speed: float = 0.1
+    filter_window: int = 1
     probe_amplitude: float = 2e-3
     probe_rotation: float = 0.01
     probe_duration: float = 0.4
-    estimator: str = "rls"
-    estimator_projection: str = "none"
-    forgetting: float = 0.998
-    estimator_lag: float = 0.02
-    estimator_warmup: float = 1.0
-    change_threshold: float = 0.2
-    estimator_settle: float = 0.8
-    explore_speed: float = 0.1
-    planning_filter_window: int = 20
-    estimator_filter_window: int = 1
-    excitation: str = "multisine"
-    excitation_amplitude: float = 3e-4
-    excitation_rotation: float = 0.012
-    excitation_floor: float = 0.5
     classify_period: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check_choice(self, "kind", ESTIMATORS)
+        _check_choice(self, "projection", PROJECTIONS)
+        _check_range(self, "forgetting", 0.0, 1.0, low_open=True)
+        _check_range(self, "lag", 0.0, 1.0, low_open=True)
+        _check_positive(self, "warmup", "probe_duration", "classify_period")
+        _check_range(self, "change_threshold", 0.0, math.inf, low_open=True)
+        _check_range(self, "settle", 0.0, math.inf, high_open=True)
+        _check_range(self, "explore_speed", 0.0, 1.0)
+        _check_integer(self, "filter_window", 1)
+        _check_range(self, "probe_amplitude", 0.0, 0.1, low_open=True)
+        _check_range(self, "probe_rotation", 0.0, 0.5, low_open=True)
+
+
+@dataclass(frozen=True)
+class ExcitationConfig(_Record):
+    """The excitation added to the nominal twist so that K is identified online
+    (:mod:`safe_manip.exploration`).
+
+    Attributes:
+        kind: excitation generator: ``"multisine"``, ``"prbs"``, ``"axis"`` or ``"none"``.
+        amplitude: translational excitation amplitude [m].
+        rotation: rotational excitation amplitude [rad].
+        floor: smallest fraction of the excitation kept once K is known, so a change of
+            stiffness region is still noticed, in [0, 1].
+    """
+
+    kind: str = "multisine"
+    amplitude: float = 3e-4
+    rotation: float = 0.012
+    floor: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_choice(self, "kind", EXCITATIONS)
+        _check_range(self, "amplitude", 0.0, 0.01, low_open=True)
+        _check_range(self, "rotation", 0.0, 0.2, low_open=True)
+        _check_range(self, "floor", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class GuardConfig(_Record):
+    """The measurement guard: which readings the controller refuses to act on.
+
+    Attributes:
+        max_wrench_jump: change of the measured force between two ticks [N] beyond which a
+            reading is rejected as a spike (and the moment's, × 0.1 m); an elastic environment
+            moved by one tick changes by ~0.25 N at most at the default speeds.
+        sensor_range: largest plausible reading of any wrench channel [N or N·m]; a reading
+            beyond it is treated as a bad measurement (saturated or corrupt sensor).
+        raise_on_bad_input: raise instead of holding still when a measurement is bad.
+    """
+
     max_wrench_jump: float = 2.0
     sensor_range: float = 1e4
     raise_on_bad_input: bool = False
 
     def __post_init__(self) -> None:
-        _check_range(self, "dt", 0.0, 1.0, low_open=True)
-        _check_range(self, "w_max", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "limit_length", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "stiffness_bound", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "noise_bound", 0.0, math.inf, high_open=True)
-        _check_range(self, "environment_speed", 0.0, math.inf, high_open=True)
-        _check_range(self, "safety_margin", 0.0, 1.0, high_open=True)
-        if self.barrier_gamma is not None:
-            _check_range(self, "barrier_gamma", 0.0, 1.0, low_open=True)
-        _check_range(self, "kappa", 0.0, math.inf, high_open=True)
-        _check_range(self, "task_gain", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "max_linear_speed", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "max_angular_speed", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "regularization", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "wrench_trust_region", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "slack_weight", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "barrier_rho", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "goal_tolerance", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "probe_amplitude", 0.0, 0.1, low_open=True)
-        _check_range(self, "probe_rotation", 0.0, 0.5, low_open=True)
-        _check_range(self, "probe_duration", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "classify_period", 0.0, math.inf, low_open=True, high_open=True)
         _check_range(self, "max_wrench_jump", 0.0, math.inf, low_open=True)
-        _check_range(self, "sensor_range", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "forgetting", 0.0, 1.0, low_open=True)
-        _check_range(self, "estimator_lag", 0.0, 1.0, low_open=True)
-        _check_range(self, "estimator_warmup", 0.0, math.inf, low_open=True, high_open=True)
-        _check_range(self, "change_threshold", 0.0, math.inf, low_open=True)
-        _check_range(self, "estimator_settle", 0.0, math.inf, high_open=True)
-        _check_range(self, "explore_speed", 0.0, 1.0)
-        _check_range(self, "excitation_amplitude", 0.0, 0.01, low_open=True)
-        _check_range(self, "excitation_rotation", 0.0, 0.2, low_open=True)
-        _check_range(self, "excitation_floor", 0.0, 1.0)
-        for name, allowed in (
-            ("estimator", ESTIMATORS),
-            ("estimator_projection", PROJECTIONS),
-            ("excitation", EXCITATIONS),
-        ):
-            if getattr(self, name) not in allowed:
-                raise InvalidArgumentError(
-                    name, f"must be one of {allowed}, got {getattr(self, name)!r}"
-                )
-        for name, low in (
-            ("sensor_filter_window", 1),
-            ("estimator_filter_window", 1),
-            ("planning_filter_window", 1),
-            ("sensor_delay", 0),
-            ("command_latency", 0),
-        ):
+        _check_positive(self, "sensor_range")
+        _check_bool(self, "raise_on_bad_input")
+
+
+#: The component records of :class:`ControllerConfig`, by field name.
+GROUPS: dict[str, type[_Record]] = {
+    "safety": SafetyConfig,
+    "planning": PlanningConfig,
+    "estimator": EstimatorConfig,
+    "excitation": ExcitationConfig,
+    "guard": GuardConfig,
+}
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Settings of :class:`~safe_manip.SafeManipulator`: the control period and one validated
+    record per component.
+
+    Attributes:
+        dt: control period [s] (the paper's 1 kHz loop).
+        safety: the wrench limit and the declared assumptions of its guarantee.
+        planning: the tick's planner, QP and solver.
+        estimator: the stiffness estimator and the atlas.
+        excitation: the identification excitation.
+        guard: the measurement guard.
+    """
+
+    dt: float = 1e-3
+    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
+    planning: PlanningConfig = dataclasses.field(default_factory=PlanningConfig)
+    estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
+    excitation: ExcitationConfig = dataclasses.field(default_factory=ExcitationConfig)
+    guard: GuardConfig = dataclasses.field(default_factory=GuardConfig)
+
+    def __post_init__(self) -> None:
+        _check_range(self, "dt", 0.0, 1.0, low_open=True)
+        for name, cls in GROUPS.items():
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise InvalidArgumentError(name, f"must be an integer >= {low}, got {value!r}")
-        if self.planning_metric not in PLANNING_METRICS:
-            raise InvalidArgumentError(
-                "planning_metric",
-                f"must be one of {PLANNING_METRICS}, got {self.planning_metric!r}",
-            )
-        if self.planner not in PLANNERS:
-            raise InvalidArgumentError(
-                "planner", f"must be one of {PLANNERS}, got {self.planner!r}"
-            )
-        if not isinstance(self.solver, str) or not self.solver:
-            raise InvalidArgumentError(
-                "solver", f"must be a qpsolvers backend name, got {self.solver!r}"
-            )
-        for name in ("fast_path", "raise_on_bad_input", "lag_check"):
-            if not isinstance(getattr(self, name), bool):
-                raise InvalidArgumentError(name, f"must be a bool, got {getattr(self, name)!r}")
+            if not isinstance(value, cls):
+                raise InvalidArgumentError(
+                    name, f"must be a {cls.__name__}, got {type(value).__name__}"
+                )
+
+    if not TYPE_CHECKING:  # hidden from type checkers, so they still flag the old names
+
+        def __getattr__(self, name: str) -> Any:
+            where = RENAMED_FIELDS.get(name)
+            hint = f": it is now config.{where}" if where else ""
+            raise AttributeError(f"ControllerConfig has no field {name!r}{hint}")
 
     def replace(self, **changes: Any) -> ControllerConfig:
-        """A copy with ``changes`` applied (and validated)."""
-        return dataclasses.replace(self, **changes)
+        """A copy with ``changes`` applied (and validated).
+
+        A component may be given as its record or as a mapping of the fields to change in it:
+        ``config.replace(dt=2e-3, planning={"solver": "daqp"})``.
+        """
+        for name, value in changes.items():
+            if name in GROUPS and isinstance(value, Mapping):
+                changes[name] = getattr(self, name).replace(**value)
+        try:
+            return dataclasses.replace(self, **changes)
+        except TypeError as exc:
+            unknown = sorted(set(changes) - {"dt", *GROUPS})
+            if not unknown:
+                raise
+            where = RENAMED_FIELDS.get(unknown[0])
+            hint = f": it is now {where}" if where else f" (fields: dt, {', '.join(GROUPS)})"
+            raise InvalidArgumentError(
+                unknown[0], f"is not a field of ControllerConfig{hint}"
+            ) from exc
+
+
+#: Where each field of the earlier flat ControllerConfig lives now (``group.field``).
+RENAMED_FIELDS: dict[str, str] = {
+    **{
+        name: f"safety.{name}"
+        for name in (
+            "w_max",
+            "limit_length",
+            "stiffness_bound",
+            "noise_bound",
+            "sensor_filter_window",
+            "sensor_delay",
+            "command_latency",
+            "environment_speed",
+            "lag_check",
+        )
+    },
+    **{
+        name: f"planning.{name}"
+        for name in (
+            "planner",
+            "solver",
+            "fast_path",
+            "safety_margin",
+            "barrier_gamma",
+            "kappa",
+            "task_gain",
+            "max_linear_speed",
+            "max_angular_speed",
+            "regularization",
+            "wrench_trust_region",
+            "slack_weight",
+            "barrier_rho",
+            "goal_tolerance",
+        )
+    },
+    "planning_metric": "planning.metric",
+    "planning_filter_window": "planning.filter_window",
+    **{
+        name: f"estimator.{name}"
+        for name in (
+            "forgetting",
+            "change_threshold",
+            "explore_speed",
+            "probe_amplitude",
+            "probe_rotation",
+            "probe_duration",
+            "classify_period",
+        )
+    },
+    "estimator_projection": "estimator.projection",
+    "estimator_lag": "estimator.lag",
+    "estimator_warmup": "estimator.warmup",
+    "estimator_settle": "estimator.settle",
+    "estimator_filter_window": "estimator.filter_window",
+    "excitation_amplitude": "excitation.amplitude",
+    "excitation_rotation": "excitation.rotation",
+    "excitation_floor": "excitation.floor",
+    **{name: f"guard.{name}" for name in ("max_wrench_jump", "sensor_range", "raise_on_bad_input")},
+}
 
 
 @dataclass(frozen=True)
@@ -312,23 +511,24 @@ def sensor_mismatches(controller: ControllerConfig, sensor: SensorConfig) -> lis
     and a noise bound that covers them.
     """
     problems = []
-    if controller.sensor_filter_window != sensor.filter_window:
+    if controller.safety.sensor_filter_window != sensor.filter_window:
         problems.append(
             (
-                "controller.sensor_filter_window",
-                f"is {controller.sensor_filter_window} but the sensor filters over "
+                "controller.safety.sensor_filter_window",
+                f"is {controller.safety.sensor_filter_window} but the sensor filters over "
                 f"sensor.filter_window = {sensor.filter_window} samples: the safety bound must "
                 "be told the filter the readings come through",
             )
         )
-    needed = sensor_noise_bound(sensor, controller.limit_length)
-    if controller.noise_bound < needed:
+    needed = sensor_noise_bound(sensor, controller.safety.limit_length)
+    if controller.safety.noise_bound < needed:
         problems.append(
             (
-                "controller.noise_bound",
-                f"is {controller.noise_bound:g} N but the sensor's readings need >= {needed:.4g} N "
+                "controller.safety.noise_bound",
+                f"is {controller.safety.noise_bound:g} N but the sensor's readings need "
+                f">= {needed:.4g} N "
                 f"({NOISE_SIGMAS:g}σ of its noise after its filter, plus its bias, in the "
-                f"limit's metric with limit_length = {controller.limit_length:g} m)",
+                f"limit's metric with limit_length = {controller.safety.limit_length:g} m)",
             )
         )
     return problems

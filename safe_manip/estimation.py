@@ -123,8 +123,10 @@ class ProbeEstimator(StiffnessEstimator):
     def __init__(self, config: ControllerConfig, alpha: float = 0.05) -> None:
         self._config = config
         self._alpha = alpha
-        self._leg_ticks = max(1, round(0.5 * config.probe_duration / config.dt))
-        amplitudes = np.array([config.probe_amplitude] * 3 + [config.probe_rotation] * 3)
+        self._leg_ticks = max(1, round(0.5 * config.estimator.probe_duration / config.dt))
+        amplitudes = np.array(
+            [config.estimator.probe_amplitude] * 3 + [config.estimator.probe_rotation] * 3
+        )
         self._speeds = amplitudes / (self._leg_ticks * config.dt)
         self._axis = 0
         self._outward = True
@@ -165,8 +167,8 @@ class ProbeEstimator(StiffnessEstimator):
         if self._reference is None:
             self._reference = pose.copy()
         motion = self._filters.pose(small_motion(pose, self._reference))  # as the wrench lags
-        limit = (1.0 - self._config.safety_margin) * self._config.w_max
-        near_limit = weighted_wrench_norm(wrench, self._config.limit_length) > 0.9 * limit
+        limit = (1.0 - self._config.planning.safety_margin) * self._config.safety.w_max
+        near_limit = weighted_wrench_norm(wrench, self._config.safety.limit_length) > 0.9 * limit
         wrench = self._filters.wrench(wrench)
         if self._start is None:
             self._start = (motion, wrench.copy())
@@ -217,13 +219,13 @@ class _Filters:
     sensor's and its own on the poses, so that pose and wrench lag alike."""
 
     def __init__(self, config: ControllerConfig) -> None:
-        self._sensor = _MovingAverage(config.sensor_filter_window)
-        self._pose = _MovingAverage(config.estimator_filter_window)
-        self._wrench = _MovingAverage(config.estimator_filter_window)
+        self._sensor = _MovingAverage(config.safety.sensor_filter_window)
+        self._pose = _MovingAverage(config.estimator.filter_window)
+        self._wrench = _MovingAverage(config.estimator.filter_window)
         #: ticks of lag of the filtered wrench behind the raw samples, both filters
-        self.delay = 0.5 * (config.sensor_filter_window + config.estimator_filter_window - 2)
+        self.delay = 0.5 * (config.safety.sensor_filter_window + config.estimator.filter_window - 2)
         #: ticks for which a step of the wrench still shows in the increments
-        self.window = config.sensor_filter_window + config.estimator_filter_window - 1
+        self.window = config.safety.sensor_filter_window + config.estimator.filter_window - 1
 
     def pose(self, value: np.ndarray) -> np.ndarray:
         return self._pose.push(self._sensor.push(value))
@@ -439,10 +441,10 @@ class WarmupPolicy:
     """
 
     def __init__(self, config: ControllerConfig, lag: int) -> None:
-        self.limit = (1.0 - config.safety_margin) * config.w_max
-        self.band = 0.2 * config.w_max
-        self.length = config.limit_length
-        self.delay = 0.5 * (config.sensor_filter_window - 1)  # [ticks]
+        self.limit = (1.0 - config.planning.safety_margin) * config.safety.w_max
+        self.band = 0.2 * config.safety.w_max
+        self.length = config.safety.limit_length
+        self.delay = 0.5 * (config.safety.sensor_filter_window - 1)  # [ticks]
         self.lag = lag
 
     def twist(
@@ -514,23 +516,23 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._config = config
         self._projection = projection
         self._alpha = alpha
-        self._lag = max(1, round(config.estimator_lag / config.dt))
-        self._warmup = max(1, round(config.estimator_warmup / config.dt))
-        self._settle = max(1, round(config.estimator_settle / config.dt))
+        self._lag = max(1, round(config.estimator.lag / config.dt))
+        self._warmup = max(1, round(config.estimator.warmup / config.dt))
+        self._settle = max(1, round(config.estimator.settle / config.dt))
         self._explore_until = 0  # update count until which the estimator is exploring
         self._flush_until = -1  # update count at which the increments after a change are clean
         self._filters = _Filters(config)
         # Increments that mix both sides of a change: the sensor filter's window plus the lag.
         self._flush = self._filters.window + self._lag
-        self.filter = RlsFilter(config.forgetting)  #: the least-squares fit
+        self.filter = RlsFilter(config.estimator.forgetting)  #: the least-squares fit
         self.detector = ChangeDetector(  #: change detection
-            config.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
+            config.estimator.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
         )
         self.warmup = WarmupPolicy(config, self._lag)  #: the motion until ready
         self.changes = 0  #: changes of the environment detected so far
         self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
         self._scale = 1.0 / np.array(
-            [config.excitation_amplitude] * 3 + [config.excitation_rotation] * 3
+            [config.excitation.amplitude] * 3 + [config.excitation.rotation] * 3
         )
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._lag + 1)
         self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)  # as delivered
@@ -542,7 +544,10 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._tick = 0
         self._K = np.zeros((6, 6))
         self._excitation: Excitation | None = make_excitation(
-            config.excitation, config.excitation_amplitude, config.excitation_rotation, config.dt
+            config.excitation.kind,
+            config.excitation.amplitude,
+            config.excitation.rotation,
+            config.dt,
         )
 
     @property
@@ -564,7 +569,7 @@ class RecursiveLeastSquares(StiffnessEstimator):
         # then only the motion informs K̂, and only along itself.
         converged = self._updates >= self._explore_until - self._settle // 2
         excited = self._excitation is None or (
-            self._excitation_level >= 0.5 * self._config.excitation_floor
+            self._excitation_level >= 0.5 * self._config.excitation.floor
         )
         return self.ready and converged and excited
 
@@ -584,9 +589,9 @@ class RecursiveLeastSquares(StiffnessEstimator):
         """This tick's excitation (6,), scaled by the margin ``limit_gap`` [N] and uncertainty."""
         if self._excitation is None:
             return np.zeros(6)
-        band = 0.2 * self._config.w_max
+        band = 0.2 * self._config.safety.w_max
         uncertainty = self.uncertainty if self.ready and not self.exploring else 1.0
-        scale = adaptive_scale(limit_gap, band, uncertainty, self._config.excitation_floor)
+        scale = adaptive_scale(limit_gap, band, uncertainty, self._config.excitation.floor)
         self._excitation_level += EXCITATION_RATE * (scale - self._excitation_level)
         return scale * self._excitation.twist(self._tick)
 
@@ -645,10 +650,10 @@ class RecursiveLeastSquares(StiffnessEstimator):
 
 
 def make_estimator(config: ControllerConfig) -> StiffnessEstimator:
-    """The estimator that ``config.estimator`` names (``"rls"`` or ``"probe"``)."""
-    if config.estimator == "probe":
+    """The estimator that ``config.estimator.kind`` names (``"rls"`` or ``"probe"``)."""
+    if config.estimator.kind == "probe":
         return ProbeEstimator(config)
-    return RecursiveLeastSquares(config, projection=config.estimator_projection)
+    return RecursiveLeastSquares(config, projection=config.estimator.projection)
 
 
 class EnergyTracker:

@@ -131,7 +131,7 @@ class ClosedLoop:
         self.environment = problem.environment
         self.disturbances = tuple(disturbances)
         self.q = np.array(problem.q0, dtype=float)
-        self.latency = self.config.command_latency if latency is None else latency
+        self.latency = self.config.safety.command_latency if latency is None else latency
         self.n_ticks = max(1, round(problem.duration / self.config.dt))
 
     def run(

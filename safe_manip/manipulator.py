@@ -161,12 +161,13 @@ class SafeManipulator:
         robot: the arm.
         goal: goal pose of the gripper in world (``pinocchio.SE3``).
         config: controller settings.
-        estimator: stiffness estimator; default the one ``config.estimator`` names.
+        estimator: stiffness estimator; default the one ``config.estimator.kind`` names.
         constraints: extra constraint parts of the tick QP
             (:class:`~safe_manip.planning.parts.QPConstraint`), after the defaults.
-        solver: the QP's tick solver (default from ``config.solver`` and ``config.fast_path``;
-            :mod:`safe_manip.planning.solvers`); a wrapper may inject faults here.
-        planner: replaces the planner (``config.planner``) altogether.
+        solver: the QP's tick solver (default from ``config.planning.solver`` and
+            ``config.planning.fast_path``; :mod:`safe_manip.planning.solvers`); a wrapper may
+            inject faults here.
+        planner: replaces the planner (``config.planning.planner``) altogether.
 
     Raises:
         InvalidArgumentError: if ``goal`` is not a valid SE3 or ``config`` is not a
@@ -193,10 +194,10 @@ class SafeManipulator:
         self.config = ControllerConfig() if config is None else config
         if not isinstance(self.config, ControllerConfig):
             raise InvalidArgumentError("config", "must be a ControllerConfig")
-        if self.config.solver not in qpsolvers.available_solvers:
+        if self.config.planning.solver not in qpsolvers.available_solvers:
             raise InvalidArgumentError(
-                "config.solver",
-                f"{self.config.solver!r} is not installed; installed qpsolvers backends: "
+                "config.planning.solver",
+                f"{self.config.planning.solver!r} is not installed; installed qpsolvers backends: "
                 f"{sorted(qpsolvers.available_solvers)}",
             )
         self.estimator = make_estimator(self.config) if estimator is None else estimator
@@ -204,28 +205,30 @@ class SafeManipulator:
         self.assumptions = Assumptions.from_config(self.config)
         self.bound = WrenchBound(self.assumptions)  #: the safety layer's wrench bound
         self.monitor = AssumptionMonitor(self.assumptions)
-        self.trail = PathRetrace(self.config.limit_length)
-        self.lag_check = LagCheck(self.assumptions) if self.config.lag_check else None
+        self.trail = PathRetrace(self.config.safety.limit_length)
+        self.lag_check = LagCheck(self.assumptions) if self.config.safety.lag_check else None
         self._retracing = False
         self._lag = LagCompensator(
-            self.config.sensor_filter_window, self.config.planning_filter_window
+            self.config.safety.sensor_filter_window, self.config.planning.filter_window
         )
         self._last_wrench: np.ndarray | None = None
         self._last_reading: np.ndarray | None = None
         self._rejected = 0
         if planner is None:
-            if self.config.planner == "qp":
-                tick_solver = solver or make_tick_solver(self.config.solver, self.config.fast_path)
+            if self.config.planning.planner == "qp":
+                tick_solver = solver or make_tick_solver(
+                    self.config.planning.solver, self.config.planning.fast_path
+                )
                 planner = QPPlanner(tick_solver, constraints)
             else:
-                planner = PLANNERS[self.config.planner](self.config)
+                planner = PLANNERS[self.config.planning.planner](self.config)
         elif solver is not None or constraints:
             raise InvalidArgumentError("planner", "give `planner` or `solver`/`constraints`")
         if not isinstance(planner, Planner):
             raise InvalidArgumentError("planner", "must have plan(request) -> Plan")
         self.planner = planner  #: turns each tick's state into a twist (:mod:`.planning.planner`)
         self.atlas = StiffnessAtlas()
-        self._classify_every = max(1, round(self.config.classify_period / self.config.dt))
+        self._classify_every = max(1, round(self.config.estimator.classify_period / self.config.dt))
         self._ticks = 0
         self.alpha = DEFAULT_ALPHA  #: α̂ [m/rad] of the last tick (weighs the objective)
         self._psd_cache: tuple[np.ndarray, np.ndarray] | None = None
@@ -245,8 +248,8 @@ class SafeManipulator:
         last = self.alpha
         if not (np.isfinite(target) and target > 0.0):
             return last
-        if target < last and self.config.planning_metric == "paper":
-            w_lim = (1.0 - self.config.safety_margin) * self.config.w_max
+        if target < last and self.config.planning.metric == "paper":
+            w_lim = (1.0 - self.config.planning.safety_margin) * self.config.safety.w_max
             allowed = max(w_lim, weighted_wrench_norm(wrench, last))
             f2 = float(wrench[:3] @ wrench[:3])
             m = float(np.linalg.norm(wrench[3:]))
@@ -264,7 +267,7 @@ class SafeManipulator:
         a real change of the environment, and is then accepted.
         """
         last = self._last_wrench
-        limit = self.config.max_wrench_jump
+        limit = self.config.guard.max_wrench_jump
         if last is not None and self._rejected < MAX_SPIKE_TICKS:
             force = float(np.linalg.norm(w[:3] - last[:3]))
             moment = float(np.linalg.norm(w[3:] - last[3:]))
@@ -285,12 +288,12 @@ class SafeManipulator:
         return self._psd_cache[1]
 
     def _ratios(self, reading: np.ndarray | None) -> dict[str, float]:
-        w_max = self.config.w_max
+        w_max = self.config.safety.w_max
         measured = np.nan if reading is None else self.assumptions.wrench_norm(reading) / w_max
         return {"wrench_ratio": measured, "wrench_bound": self.bound.value / w_max}
 
     def _hold(self, status: Status, message: str, K: np.ndarray, **extra: Any) -> StepResult:
-        if status is Status.HOLD_BAD_MEASUREMENT and self.config.raise_on_bad_input:
+        if status is Status.HOLD_BAD_MEASUREMENT and self.config.guard.raise_on_bad_input:
             raise BadMeasurementError(message)
         self.bound.commit(np.zeros(6))
         zeros = np.zeros(6)
@@ -321,13 +324,13 @@ class SafeManipulator:
     def _retrace(self, tick: _Tick, status: Status, why: str) -> StepResult:
         """The model-free way out: back along the recorded path (:class:`PathRetrace`)."""
         c = self.config
-        twist = self.trail.twist(tick.pose, c.max_linear_speed, c.dt)
+        twist = self.trail.twist(tick.pose, c.planning.max_linear_speed, c.dt)
         info: dict[str, Any] = {"alpha": self.alpha, **self._ratios(self._last_reading)}
         if twist is None:
             return self._hold(
                 status, f"{why}; no pose measured within the limit to go back to", tick.K, **info
             )
-        limits = np.array([c.max_linear_speed] * 3 + [c.max_angular_speed] * 3)
+        limits = np.array([c.planning.max_linear_speed] * 3 + [c.planning.max_angular_speed] * 3)
         peak = float(np.max(np.abs(twist) / limits))
         if peak > 1.0:
             twist = twist / peak
@@ -361,12 +364,12 @@ class SafeManipulator:
             q: measured joint angles (n,) [rad].
             wrench: the sensor's reading w_e = [f; m] (6,) [N, N·m] on the gripper, about the
                 gripper point, world axes, gravity-compensated, as delivered (through the
-                sensor's own filter, ``config.sensor_filter_window``, if it has one).
+                sensor's own filter, ``config.safety.sensor_filter_window``, if it has one).
 
         Returns:
             The tick's :class:`StepResult`. A NaN/inf/wrong-shaped ``q`` or ``wrench`` gives a
             zero joint velocity with status ``HOLD_BAD_MEASUREMENT`` (or raises
-            :class:`BadMeasurementError` if ``config.raise_on_bad_input``).
+            :class:`BadMeasurementError` if ``config.guard.raise_on_bad_input``).
         """
         tick = self._measure(q, wrench)  # measurements usable?
         if isinstance(tick, StepResult):
@@ -378,7 +381,9 @@ class SafeManipulator:
         if probe is not None:
             return probe
         request = self._identify(tick)  # K̂, α̂ and the atlas (Algorithm 2) from this tick
-        if tick.info["task_error"] < self.config.goal_tolerance:  # the goal, within the limit
+        if (
+            tick.info["task_error"] < self.config.planning.goal_tolerance
+        ):  # the goal, within the limit
             return self._hold(
                 Status.GOAL_REACHED, "", tick.K, wrench=tick.w_plan.copy(), **tick.info
             )
@@ -399,11 +404,11 @@ class SafeManipulator:
                 K,
             )
         pose, J = self.robot.fk_and_jacobian(q_arr)
-        w = _measurement(wrench, 6, c.sensor_range)
+        w = _measurement(wrench, 6, c.guard.sensor_range)
         if w is None:
             bad = (
                 f"`wrench` is not a finite (6,) vector within the sensor range "
-                f"±{c.sensor_range:g}: holding still"
+                f"±{c.guard.sensor_range:g}: holding still"
             )
         else:
             bad = self._spike(w)
@@ -435,7 +440,7 @@ class SafeManipulator:
         planning limit. Otherwise the tick's motion budget becomes ``tick.twist_limit``.
         """
         c = self.config
-        w_lim = (1.0 - c.safety_margin) * c.w_max
+        w_lim = (1.0 - c.planning.safety_margin) * c.safety.w_max
         bound = self.bound.distrust() if tick.failed else self.bound.value
         budget = self.bound.budget()
         if tick.failed:
@@ -447,7 +452,7 @@ class SafeManipulator:
         elif bound <= w_lim:
             self._retracing = False
         if self._retracing:
-            why = f"the wrench bound is {bound / c.w_max:.3f} w_max"
+            why = f"the wrench bound is {bound / c.safety.w_max:.3f} w_max"
             return self._retrace(tick, Status.RECOVERING, why)
         if bound <= w_lim:
             self.trail.record(tick.pose)
@@ -489,8 +494,8 @@ class SafeManipulator:
         if self._ticks % self._classify_every == 0 and self.estimator.settled:
             self.atlas.update(tick.pose, K, tick.w_plan)
         region = self.atlas.active
-        w_lim = (1.0 - c.safety_margin) * c.w_max
-        length = alpha if c.planning_metric == "paper" else c.limit_length
+        w_lim = (1.0 - c.planning.safety_margin) * c.safety.w_max
+        length = alpha if c.planning.metric == "paper" else c.safety.limit_length
         room = w_lim - weighted_wrench_norm(tick.w_plan, length)
         exploring = self.estimator.exploring and self.planner.slows_to_explore
         tick.exploring = exploring
@@ -508,7 +513,7 @@ class SafeManipulator:
             c,
             alpha,
             self.estimator.excitation_twist(room),
-            c.explore_speed if exploring else 1.0,
+            c.estimator.explore_speed if exploring else 1.0,
             tick.twist_limit,
             self.energy.energy,
             self.robot,
@@ -540,8 +545,8 @@ class SafeManipulator:
 
         # Within RECOVERY_TOL of the planning limit is "at the limit" (second-order overshoot
         # of the linearisation is ~1e-4 N); beyond it the tick is recovering with slack.
-        tol = RECOVERY_TOL * c.w_max
-        speed = np.array([c.max_linear_speed] * 3 + [c.max_angular_speed] * 3)
+        tol = RECOVERY_TOL * c.safety.w_max
+        speed = np.array([c.planning.max_linear_speed] * 3 + [c.planning.max_angular_speed] * 3)
         limit = tick.twist_limit
         budget_binds = scale < 1.0 or bool(
             np.any((limit < speed) & (np.abs(achieved) >= limit * (1 - 1e-6)))

@@ -25,7 +25,7 @@ import pinocchio as pin
 
 from ._validation import as_rotation
 from .arm import Arm
-from .config import ControllerConfig, SensorConfig, sensor_mismatches
+from .config import GROUPS, RENAMED_FIELDS, ControllerConfig, SensorConfig, sensor_mismatches
 from .environment import (
     Box,
     Bushing,
@@ -422,7 +422,7 @@ class _Reader:
         q0, tool, robot = self.robot(doc["robot"])
         goal = self.goal(doc["goal"])
         environment = self.environment(doc["environment"])
-        controller = self.config(doc.get("controller", {}), "controller", ControllerConfig)
+        controller = self.controller(doc.get("controller", {}))
         sensor = self.config(doc.get("sensor", {}), "sensor", SensorConfig)
         for key, why in sensor_mismatches(controller, sensor):
             raise self.fail(key, why)
@@ -697,11 +697,39 @@ class _Reader:
             where = _join(key, exc.argument) if exc.argument in table else key
             raise self.fail(where, f"invalid {kind} region: {exc}") from exc
 
+    def controller(self, value: Any) -> ControllerConfig:
+        """``[controller]``: ``dt`` and one sub-table per component (``[controller.safety]``, …)."""
+        table = self.table(value, "controller")
+        for old in table:
+            if old in RENAMED_KEYS["controller"]:
+                raise self.fail(
+                    _join("controller", old), f"was renamed: use {RENAMED_KEYS['controller'][old]}"
+                )
+            if old in GROUPS and isinstance(table[old], str):  # estimator = "rls", ...
+                new = f"{old}.kind"
+            elif old in RENAMED_FIELDS:
+                new = RENAMED_FIELDS[old]
+            else:
+                continue
+            if not isinstance(table[old], Mapping):
+                raise self.fail(
+                    _join("controller", old),
+                    f"moved: use controller.{new} (a [controller.{new.split('.')[0]}] table)",
+                )
+        self.keys(table, "controller", (), ("dt", *GROUPS))
+        groups = {
+            name: self.config(table[name], _join("controller", name), cls)
+            for name, cls in GROUPS.items()
+            if name in table
+        }
+        try:
+            top = {"dt": table["dt"]} if "dt" in table else {}
+            return ControllerConfig(**top, **groups)
+        except InvalidArgumentError as exc:
+            raise self.fail(_join("controller", exc.argument), str(exc)) from exc
+
     def config(self, value: Any, key: str, cls: type[Any]) -> Any:
         table = self.table(value, key)
-        for old, new in RENAMED_KEYS.get(key, {}).items():
-            if old in table:
-                raise self.fail(_join(key, old), f"was renamed: use {new}")
         names = tuple(f.name for f in dataclasses.fields(cls))
         self.keys(table, key, (), names)
         try:
@@ -712,12 +740,13 @@ class _Reader:
             raise self.fail(key, f"invalid {cls.__name__}: {exc}") from exc
 
 
-#: Keys of earlier schemas, by table: what replaces them.
+#: Keys of earlier schemas in ``[controller]`` that are not simply a field moved into a
+#: component's table (those are :data:`~safe_manip.config.RENAMED_FIELDS`): what replaces them.
 RENAMED_KEYS = {
     "controller": {
         "wrench_filter_window": (
-            "controller.sensor_filter_window (the filter inside the sensor, = "
-            "sensor.filter_window) or controller.estimator_filter_window (the controller's own "
+            "controller.safety.sensor_filter_window (the filter inside the sensor, = "
+            "sensor.filter_window) or controller.estimator.filter_window (the controller's own "
             "filter for the estimator)"
         ),
     },

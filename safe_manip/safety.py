@@ -8,7 +8,7 @@ the gripper (about the gripper point, world axes):
     \\|\\Gamma w\\| = \\|[f;\\ m / L]\\| \\le w_{max}, \\qquad \\Gamma = \\mathrm{diag}(1, 1, 1,
     1/L, 1/L, 1/L),
 
-with w_max [N] and L [m] declared (``ControllerConfig.w_max``, ``limit_length``). Motions are
+with w_max [N] and L [m] declared (``SafetyConfig.w_max``, ``limit_length``). Motions are
 measured in the matching metric, ‖D δξ‖ = ‖[δp; L δθ]‖ [m], so that one number, the stiffness
 bound k̄ ≥ ‖Γ K Γ‖₂ [N/m], bounds translational, rotational and coupling stiffness together.
 The paper limits each spring's force; we limit what the gripper exerts, which needs no model of
@@ -113,14 +113,14 @@ class Assumptions:
     @classmethod
     def from_config(cls, config: ControllerConfig) -> Assumptions:
         return cls(
-            config.w_max,
-            config.limit_length,
-            config.stiffness_bound,
-            config.noise_bound,
-            config.sensor_filter_window,
-            config.sensor_delay,
-            config.command_latency,
-            config.environment_speed,
+            config.safety.w_max,
+            config.safety.limit_length,
+            config.safety.stiffness_bound,
+            config.safety.noise_bound,
+            config.safety.sensor_filter_window,
+            config.safety.sensor_delay,
+            config.safety.command_latency,
+            config.safety.environment_speed,
             config.dt,
         )
 

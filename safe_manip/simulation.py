@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -375,8 +374,10 @@ class EpisodeRecorder:
         row["stiffness_estimate"].append(result.stiffness)
         row["stiffness_true"].append(record.stiffness_true)
         row["alpha"].append(result.alpha)
-        row["wrench_ratio"].append(weighted_wrench_norm(w_true, c.limit_length) / c.w_max)
-        row["force_ratio"].append(np.linalg.norm(w_true[:3]) / c.w_max)
+        row["wrench_ratio"].append(
+            weighted_wrench_norm(w_true, c.safety.limit_length) / c.safety.w_max
+        )
+        row["force_ratio"].append(np.linalg.norm(w_true[:3]) / c.safety.w_max)
         row["solve_time"].append(result.solve_time)
         row["tick_time"].append(record.tick_time)
         if self.record_qp and result.problem is not None:
@@ -398,9 +399,9 @@ class EpisodeRecorder:
         return Episode(
             **arrays,
             name=loop.problem.name,
-            planner=c.planner,
-            solver=c.solver,
-            w_max=c.w_max,
+            planner=c.planning.planner,
+            solver=c.planning.solver,
+            w_max=c.safety.w_max,
             qp=self._qps,
             atlas=loop.manipulator.atlas,
         )
@@ -427,10 +428,10 @@ def simulate(
 
     Args:
         problem: what to run.
-        planner: override ``problem.controller.planner`` (``"qp"`` or ``"potential"``).
-        solver: override ``problem.controller.solver`` (any installed qpsolvers backend).
-        estimator: override ``problem.controller.estimator`` (``"rls"`` or ``"probe"``).
-        excitation: override ``problem.controller.excitation``.
+        planner: override ``problem.controller.planning.planner`` (``"qp"`` or ``"potential"``).
+        solver: override ``problem.controller.planning.solver`` (any installed qpsolvers backend).
+        estimator: override ``problem.controller.estimator.kind`` (``"rls"`` or ``"probe"``).
+        excitation: override ``problem.controller.excitation.kind``.
         seed: seed of the sensor noise.
         progress: print a progress bar on stderr.
         record_qp: keep every tick's ``qpsolvers.Problem`` in ``Episode.qp``.
@@ -447,14 +448,17 @@ def simulate(
         )
     config = problem.controller
     overrides = {
-        "planner": planner,
-        "solver": solver,
-        "estimator": estimator,
-        "excitation": excitation,
+        ("planning", "planner"): planner,
+        ("planning", "solver"): solver,
+        ("estimator", "kind"): estimator,
+        ("excitation", "kind"): excitation,
     }
-    changes: dict[str, Any] = {key: value for key, value in overrides.items() if value}
+    changes: dict[str, dict[str, Any]] = {}
+    for (group, key), value in overrides.items():
+        if value:
+            changes.setdefault(group, {})[key] = value
     if changes:
-        config = dataclasses.replace(config, **changes)
+        config = config.replace(**changes)
     loop = ClosedLoop(problem, config=config, seed=seed, latency=latency)
     recorder = EpisodeRecorder(record_qp)
     loop.run([recorder], stop_at_goal=stop_at_goal, progress=progress)

@@ -50,9 +50,9 @@ HEADER = (
 
 def _problem(name: str, setup: str, planner: str) -> sm.ManipulationProblem:
     problem = sm.load_problem(Path("problems") / f"{name}.toml")
-    controller = problem.controller.replace(planner=planner)
+    controller = problem.controller.replace(planning={"planner": planner})
     if setup == "paper":
-        controller = controller.replace(estimator="probe", estimator_filter_window=1)
+        controller = controller.replace(estimator={"kind": "probe", "filter_window": 1})
         return dataclasses.replace(problem, controller=controller, sensor=sm.SensorConfig())
     return dataclasses.replace(problem, controller=controller)
 

@@ -132,7 +132,7 @@ def test_manipulator_exposes_the_atlas_and_the_constraint():
     problem = sm.load_problem("problems/flexible_hinge.toml")
     robot = sm.Puma560(tool=problem.tool)
     task = problem.task_frame(robot)
-    config = problem.controller.replace(estimator="probe", estimator_filter_window=1)
+    config = problem.controller.replace(estimator={"kind": "probe", "filter_window": 1})
     manip = sm.SafeManipulator(robot, task * problem.goal, config)
     q = problem.q0.copy()
     result = None

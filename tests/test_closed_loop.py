@@ -22,7 +22,7 @@ def paper_setup(problem: sm.ManipulationProblem) -> sm.ManipulationProblem:
     return dataclasses.replace(
         problem,
         sensor=sm.SensorConfig(),
-        controller=problem.controller.replace(estimator="probe", estimator_filter_window=1),
+        controller=problem.controller.replace(estimator={"kind": "probe", "filter_window": 1}),
     )
 
 

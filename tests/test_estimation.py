@@ -96,7 +96,7 @@ def test_projections(name):
 def test_rls_does_not_wind_up_without_excitation():
     estimator = RecursiveLeastSquares(CONFIG)
     pose = _drive(estimator, 2000)
-    for _ in range(CONFIG.estimator_filter_window + 50):  # let the increment window settle
+    for _ in range(CONFIG.estimator.filter_window + 50):  # let the increment window settle
         estimator.update(pose, _linear_wrench(pose))
     K_before = estimator.stiffness.copy()
     trace_before = np.trace(estimator.filter.P)
@@ -169,7 +169,7 @@ def test_a_wrench_step_is_not_taken_for_a_stiffness():
     """A 20 N step of the wrench at the same K (a preloaded contact snapping in), read through
     the 200-sample filter: 220 ticks of increments that no motion explains, which are skipped
     rather than fitted (fitted, they made K̂ ~30 000 N/m and the robot held for good)."""
-    config = CONFIG.replace(sensor_filter_window=200)
+    config = CONFIG.replace(safety={"sensor_filter_window": 200})
     sensor = sm.sensing.ForceSensor(
         sm.SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=200), seed=1
     )
@@ -195,7 +195,7 @@ def test_a_much_stiffer_environment_is_learnt_after_the_gate():
 
 
 def test_rls_change_detection_can_be_disabled():
-    estimator = RecursiveLeastSquares(CONFIG.replace(change_threshold=np.inf))
+    estimator = RecursiveLeastSquares(CONFIG.replace(estimator={"change_threshold": np.inf}))
     pose = _excite(estimator, K_TRUE, 2000)
     _excite(estimator, 3.0 * K_TRUE, 500, pose=pose)
     assert estimator.changes == 0
@@ -435,6 +435,6 @@ def test_warmup_policy_returns_towards_the_start_at_the_limit() -> None:
     excite = lambda gap: np.full(6, 0.01) * min(1.0, max(0.0, gap / 5.0))  # noqa: E731
     free = policy.twist(np.zeros(6), None, pose, excite)
     np.testing.assert_allclose(free, np.full(6, 0.01))  # far from the limit: excitation only
-    at_limit = policy.twist(np.array([config.w_max, 0, 0, 0, 0, 0]), None, pose, excite)
+    at_limit = policy.twist(np.array([config.safety.w_max, 0, 0, 0, 0, 0]), None, pose, excite)
     assert at_limit[0] < 0.0  # back towards the start pose
     np.testing.assert_allclose(at_limit[1:], 0.0)

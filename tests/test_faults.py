@@ -30,26 +30,25 @@ from safe_manip.validation.campaign import (
 
 
 def triangle(
-    goal: str = "a", duration: float = 2.5, **controller: object
+    goal: str = "a",
+    duration: float = 2.5,
+    *,
+    estimator: str = "probe",
+    sensor_filter_window: int = 1,
+    **estimator_settings: object,
 ) -> sm.ManipulationProblem:
-    """The paper's triangle, ideal sensor, a 0.6 s probe for K (unless overridden).
+    """The paper's triangle, ideal sensor, a 0.1 s probe for K (unless overridden).
 
     No filter anywhere (the ideal sensor is raw, ``sensor_filter_window = 1``, and the
     controller's own estimator filter is off) unless a test asks for one.
     """
     problem = sm.load_problem(f"problems/triangle_goal_{goal}.toml")
-    settings_ = {
-        "estimator": "probe",
-        "probe_duration": 0.1,
-        "sensor_filter_window": 1,
-        "estimator_filter_window": 1,
-    }
-    settings_.update(controller)
-    return problem.replace(
-        sensor=sm.SensorConfig(),
-        controller=problem.controller.replace(**settings_),
-        duration=duration,
+    settings_ = {"kind": estimator, "probe_duration": 0.1, "filter_window": 1}
+    settings_.update(estimator_settings)
+    controller = problem.controller.replace(
+        estimator=settings_, safety={"sensor_filter_window": sensor_filter_window}
     )
+    return problem.replace(sensor=sm.SensorConfig(), controller=controller, duration=duration)
 
 
 def assert_safe(outcome: TrialOutcome) -> None:
@@ -213,7 +212,7 @@ def test_a_sudden_drop_of_alpha_at_the_limit_never_exceeds_it():
     taken as is it read 1.10 w_max (0.80 with the true α); α now falls only as fast as the
     QP can make room (0.95)."""
     problem = random_trial(2026, 904).problem
-    controller = problem.controller.replace(estimator="probe", probe_duration=0.15)
+    controller = problem.controller.replace(estimator={"kind": "probe", "probe_duration": 0.15})
     problem = problem.replace(controller=controller, duration=3.5)
     estimator = RotationRescaled(sm.estimation.ProbeEstimator(controller), 0.78, after=2000)
     assert_safe(closed_loop(problem, estimator=estimator))
@@ -222,7 +221,7 @@ def test_a_sudden_drop_of_alpha_at_the_limit_never_exceeds_it():
 def test_rls_with_a_short_warmup_is_safe():
     """0.5 s of excitation instead of 1.0 s: with the whole-hertz multisine K̂ is within 1.5 %
     by then on the ideal sensor (the earlier 0.7–2.1 Hz excitation overshot to 1.08 w_max)."""
-    problem = triangle("b", estimator="rls", estimator_warmup=0.5)
+    problem = triangle("b", estimator="rls", warmup=0.5)
     assert_safe(closed_loop(problem))
 
 
@@ -340,7 +339,7 @@ def test_step_holds_on_a_bad_measurement(manip, argument, bad):
 @pytest.mark.parametrize("argument", ["q", "wrench"])
 def test_step_raises_a_named_error_when_asked(argument):
     robot = sm.Puma560()
-    config = sm.ControllerConfig(raise_on_bad_input=True)
+    config = sm.ControllerConfig().replace(guard={"raise_on_bad_input": True})
     manip = sm.SafeManipulator(robot, robot.fk(robot.qn), config)
     good = {"q": np.array(robot.qn), "wrench": np.zeros(6)}
     good[argument] = np.full(6, np.nan)
@@ -359,7 +358,9 @@ _floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
 )
 def test_step_never_raises_and_commands_are_finite(q, wrench):
     robot = sm.Puma560()
-    manip = sm.SafeManipulator(robot, robot.fk(robot.qn), sm.ControllerConfig(estimator="probe"))
+    manip = sm.SafeManipulator(
+        robot, robot.fk(robot.qn), sm.ControllerConfig().replace(estimator={"kind": "probe"})
+    )
     result = manip.step(q, wrench)
     assert np.all(np.isfinite(result.qdot))
     assert np.all(np.isfinite(result.twist))
@@ -377,7 +378,7 @@ def test_step_never_raises_and_commands_are_finite(q, wrench):
         (lambda: sm.Membrane([0, 0, 0], [0, 0, 0], 100.0, 200.0), "normal"),
         (lambda: sm.SpringEnvironment([]), "elements"),
         (lambda: sm.SensorConfig(dropout_probability=1.5), "dropout_probability"),
-        (lambda: sm.ControllerConfig(w_max=float("nan")), "w_max"),
+        (lambda: sm.ControllerConfig().replace(safety={"w_max": float("nan")}), "w_max"),
         (lambda: ScaledStiffnessEstimator(object(), 1.0), "inner"),  # type: ignore[arg-type]
     ],
 )

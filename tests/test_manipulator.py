@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -19,7 +17,9 @@ def _probed_manipulator(config: sm.ControllerConfig | None = None) -> sm.SafeMan
     """A manipulator whose estimator already holds a stiffness (probe skipped)."""
     robot = sm.Puma560()
     goal = robot.fk(robot.qn) * pin.SE3(np.eye(3), np.array([0.02, 0.01, 0.0]))
-    config = (config or sm.ControllerConfig()).replace(estimator="probe", lag_check=False)
+    config = (config or sm.ControllerConfig()).replace(
+        estimator={"kind": "probe"}, safety={"lag_check": False}
+    )
     manip = sm.SafeManipulator(robot, goal, config)
     estimator = manip.estimator
     assert isinstance(estimator, sm.estimation.ProbeEstimator)
@@ -54,7 +54,7 @@ def test_bad_measurement_holds_still_and_says_why(q, wrench, culprit):
 
 
 def test_bad_measurement_raises_when_asked():
-    manip = _probed_manipulator(sm.ControllerConfig(raise_on_bad_input=True))
+    manip = _probed_manipulator(sm.ControllerConfig().replace(guard={"raise_on_bad_input": True}))
     with pytest.raises(BadMeasurementError, match="wrench"):
         manip.step(manip.robot.qn, np.full(6, np.nan))
 
@@ -120,27 +120,51 @@ def test_a_start_above_the_limit_holds_and_says_why():
     [
         ("dt", 0.0),
         ("dt", float("nan")),
-        ("w_max", -1.0),
-        ("safety_margin", 1.0),
-        ("barrier_gamma", 0.0),
-        ("kappa", float("inf")),
-        ("max_linear_speed", 0.0),
-        ("planner", "gradient"),
-        ("solver", ""),
-        ("fast_path", "yes"),
-        ("wrench_trust_region", -0.1),
-        ("probe_rotation", 1.0),
+        ("safety.w_max", -1.0),
+        ("safety.command_latency", 1.5),
+        ("planning.safety_margin", 1.0),
+        ("planning.barrier_gamma", 0.0),
+        ("planning.kappa", float("inf")),
+        ("planning.max_linear_speed", 0.0),
+        ("planning.planner", "gradient"),
+        ("planning.solver", ""),
+        ("planning.fast_path", "yes"),
+        ("planning.wrench_trust_region", -0.1),
+        ("estimator.probe_rotation", 1.0),
+        ("estimator.kind", "kalman"),
+        ("excitation.floor", 2.0),
+        ("guard.raise_on_bad_input", 1),
     ],
 )
 def test_bad_config_field_is_named(field, value):
-    with pytest.raises(sm.InvalidArgumentError, match=f"`{field}`"):
-        dataclasses.replace(sm.ControllerConfig(), **{field: value})
+    group, _, name = field.rpartition(".")
+    changes = {group: {name: value}} if group else {name: value}
+    with pytest.raises(sm.InvalidArgumentError, match=f"`{name}`"):
+        sm.ControllerConfig().replace(**changes)
+
+
+def test_config_names_an_unknown_or_moved_field():
+    config = sm.ControllerConfig()
+    with pytest.raises(sm.InvalidArgumentError, match=r"it is now safety\.w_max"):
+        config.replace(w_max=20.0)
+    with pytest.raises(sm.InvalidArgumentError, match=r"`wmax`.*SafetyConfig"):
+        config.replace(safety={"wmax": 20.0})
+    with pytest.raises(AttributeError, match=r"config\.estimator\.filter_window"):
+        _ = config.estimator_filter_window
+    with pytest.raises(sm.InvalidArgumentError, match=r"`planning`.*PlanningConfig"):
+        sm.ControllerConfig(planning={"solver": "daqp"})
+    changed = config.replace(planning={"solver": "daqp"}, estimator={"kind": "probe"})
+    assert (changed.planning.solver, changed.estimator.kind) == ("daqp", "probe")
+    assert changed.planning.task_gain == config.planning.task_gain  # the rest kept
+    assert changed.safety is config.safety
 
 
 def test_unknown_solver_is_rejected_up_front():
     robot = sm.Puma560()
     with pytest.raises(sm.InvalidArgumentError, match="not installed"):
-        sm.SafeManipulator(robot, robot.fk(robot.qn), sm.ControllerConfig(solver="nope"))
+        sm.SafeManipulator(
+            robot, robot.fk(robot.qn), sm.ControllerConfig().replace(planning={"solver": "nope"})
+        )
 
 
 def test_bad_goal_is_named():
@@ -192,7 +216,7 @@ def test_a_given_tick_solver_and_constraint_are_used() -> None:
 
     robot = sm.Puma560()
     goal = robot.fk(robot.qn) * pin.SE3(np.eye(3), np.array([0.02, 0.01, 0.0]))
-    config = sm.ControllerConfig(estimator="probe", lag_check=False)
+    config = sm.ControllerConfig().replace(estimator={"kind": "probe"}, safety={"lag_check": False})
     manip = sm.SafeManipulator(robot, goal, config, solver=solver, constraints=[NoMotionAlongX()])
     manip.estimator._K = np.diag([600.0, 600.0, 600.0, 3.0, 3.0, 3.0])
     manip.estimator._ready = True

@@ -17,6 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from safe_manip.config import (
+    RENAMED_FIELDS,
     ControllerConfig,
     SensorConfig,
     sensor_mismatches,
@@ -78,7 +79,7 @@ def test_shipped_problem_loads(path: Path) -> None:
     assert not problem.q0.flags.writeable
     assert 0.0 < problem.duration <= 5.0  # keep closed-loop runs cheap
     assert problem.controller.dt == 1e-3
-    assert problem.controller.w_max == W_MAX
+    assert problem.controller.safety.w_max == W_MAX
     assert problem.expect_reachable is not None
     # The declared sensor is the sensor (the loader refuses a mismatch).
     assert sensor_mismatches(problem.controller, problem.sensor) == []
@@ -96,7 +97,7 @@ def test_expected_outcome_matches_the_wrench_along_the_path(path: Path) -> None:
     """Along the straight path, the limited ‖[f; m/L]‖ (and the paper's ‖Γ₆ w‖ with the local
     α) stays <= 0.8 w_max if reachable, and exceeds w_max if not."""
     problem = load_problem(path)
-    length = problem.controller.limit_length
+    length = problem.controller.safety.limit_length
     worst = worst_paper = 0.0
     for pose in path_samples(problem.goal):
         w, K = problem.environment.wrench_and_stiffness(pose)
@@ -177,7 +178,7 @@ def test_triangle_goal_a_is_within_the_limit_along_the_path() -> None:
     alpha_start = stiffness_alpha(env.stiffness(pin.SE3.Identity()))
     alpha_goal = stiffness_alpha(env.stiffness(problem.goal))
     assert 0.0 < alpha_start < alpha_goal < 0.1  # [m]
-    length = problem.controller.limit_length
+    length = problem.controller.safety.limit_length
     for pose in path_samples(problem.goal):
         assert max(_weighted_norms(problem, pose, [alpha_start, alpha_goal])) <= 0.8 * W_MAX
         assert _weighted_norms(problem, pose, [length])[0] <= 0.8 * W_MAX  # the limit's metric
@@ -192,7 +193,7 @@ def test_triangle_goal_b_is_beyond_the_limit() -> None:
     alpha_goal = stiffness_alpha(env.stiffness(problem.goal))
     assert min(_weighted_norms(problem, problem.goal, [alpha_start, alpha_goal])) >= 1.15 * W_MAX
     # ... and in the limit's fixed metric ‖[f; m/L]‖.
-    length = problem.controller.limit_length
+    length = problem.controller.safety.limit_length
     assert _weighted_norms(problem, problem.goal, [length])[0] >= 1.15 * W_MAX
     # Even the force alone (any α) is beyond the limit.
     assert np.linalg.norm(env.wrench(problem.goal)[:3]) >= 1.15 * W_MAX
@@ -452,12 +453,18 @@ region = { kind = "box", lower = [-1.0, -1.0, -1.0], upper = [1.0, 1.0, 1.0] }
 
 [controller]
 dt = 1e-3
+
+[controller.safety]
 w_max = 25.0
-planner = "qp"
-fast_path = true
 sensor_filter_window = 10
 noise_bound = 0.5
-estimator_filter_window = 20
+
+[controller.planning]
+planner = "qp"
+fast_path = true
+
+[controller.estimator]
+filter_window = 20
 
 [sensor]
 force_noise = 0.01
@@ -502,7 +509,9 @@ BAD_CASES = [
     pytest.param(
         'name = "base"', 'name = "base"\nduraton = 3.0', "duraton", id="unknown top-level key"
     ),
-    pytest.param("w_max = 25.0", "wmax = 25.0", "controller.wmax", id="unknown controller key"),
+    pytest.param(
+        "w_max = 25.0", "wmax = 25.0", "controller.safety.wmax", id="unknown controller key"
+    ),
     pytest.param(
         "stiffness = 300.0",
         "stiffness = nan",
@@ -585,8 +594,21 @@ BAD_CASES = [
         "environment.elements[2].region.normal",
         id="zero region normal",
     ),
-    pytest.param("w_max = 25.0", "w_max = -25.0", "controller.w_max", id="bad controller value"),
-    pytest.param('planner = "qp"', "planner = 3", "controller.planner", id="bad controller type"),
+    pytest.param(
+        "w_max = 25.0", "w_max = -25.0", "controller.safety.w_max", id="bad controller value"
+    ),
+    pytest.param(
+        'planner = "qp"', "planner = 3", "controller.planning.planner", id="bad controller type"
+    ),
+    pytest.param(
+        "dt = 1e-3\n", "dt = 1e-3\nw_max = 25.0\n", "controller.w_max", id="flat controller key"
+    ),
+    pytest.param(
+        "[controller.planning]",
+        "[controller.qp]",
+        "controller.qp",
+        id="unknown controller table",
+    ),
     pytest.param(
         "\nfilter_window = 10",
         "\nfilter_window = 10.5",
@@ -595,21 +617,21 @@ BAD_CASES = [
     ),
     pytest.param("duration = 2.0", "duration = 1e-4", "duration", id="duration shorter than dt"),
     pytest.param(
-        "fast_path = true",
-        "fast_path = true\nwrench_filter_window = 10",
+        "dt = 1e-3\n",
+        "dt = 1e-3\nwrench_filter_window = 10\n",
         "controller.wrench_filter_window",
         id="renamed controller key",
     ),
     pytest.param(
         "sensor_filter_window = 10",
         "sensor_filter_window = 1",
-        "controller.sensor_filter_window",
+        "controller.safety.sensor_filter_window",
         id="sensor filter not declared",
     ),
     pytest.param(
         "noise_bound = 0.5",
         "noise_bound = 0.01",
-        "controller.noise_bound",
+        "controller.safety.noise_bound",
         id="noise bound too small",
     ),
     pytest.param(
@@ -639,8 +661,8 @@ def test_base_toml_is_valid(tmp_path: Path) -> None:
     problem = load_problem(path)
     assert len(problem.environment) == 4
     assert problem.sensor.filter_window == 10
-    assert problem.controller.sensor_filter_window == 10
-    assert problem.controller.estimator_filter_window == 20
+    assert problem.controller.safety.sensor_filter_window == 10
+    assert problem.controller.estimator.filter_window == 20
 
 
 @pytest.mark.parametrize(("old", "new", "key"), BAD_CASES)
@@ -661,34 +683,60 @@ def test_wrench_filter_window_is_refused_naming_its_replacements(tmp_path: Path)
     (the sensor's filter and the controller's own), whatever its value."""
     for value in (1, 200):
         path = tmp_path / f"old_schema_{value}.toml"
-        text = _apply(
-            BASE_TOML, "fast_path = true", f"fast_path = true\nwrench_filter_window = {value}"
-        )
+        text = _apply(BASE_TOML, "dt = 1e-3\n", f"dt = 1e-3\nwrench_filter_window = {value}\n")
         path.write_text(text, encoding="utf-8")
         with pytest.raises(InvalidProblemError) as info:
             load_problem(path)
         assert info.value.key == "controller.wrench_filter_window"
         message = str(info.value)
-        assert "controller.sensor_filter_window" in message
-        assert "controller.estimator_filter_window" in message
+        assert "controller.safety.sensor_filter_window" in message
+        assert "controller.estimator.filter_window" in message
         assert f"old_schema_{value}.toml" in message
+
+
+@pytest.mark.parametrize(("old", "new"), sorted(RENAMED_FIELDS.items()))
+def test_a_flat_controller_key_is_refused_naming_its_new_place(
+    tmp_path: Path, old: str, new: str
+) -> None:
+    """Today's schema of ``[controller]`` (one flat table) fails naming where each key went."""
+    path = tmp_path / "flat.toml"
+    path.write_text(_apply(BASE_TOML, "dt = 1e-3\n", f"dt = 1e-3\n{old} = 1\n"), "utf-8")
+    with pytest.raises(InvalidProblemError) as info:
+        load_problem(path)
+    assert info.value.key == f"controller.{old}"
+    assert f"controller.{new}" in str(info.value)
+
+
+@pytest.mark.parametrize("old", ["estimator", "excitation"])
+def test_a_flat_kind_is_refused_naming_its_new_place(tmp_path: Path, old: str) -> None:
+    """``estimator = "probe"`` (today's schema) names ``controller.estimator.kind``."""
+    path = tmp_path / "flat.toml"
+    text = _apply(BASE_TOML, "[controller.estimator]\nfilter_window = 20\n", "")
+    text = _apply(text, "dt = 1e-3\n", f'dt = 1e-3\n{old} = "probe"\n')
+    path.write_text(text, "utf-8")
+    with pytest.raises(InvalidProblemError) as info:
+        load_problem(path)
+    assert info.value.key == f"controller.{old}"
+    assert f"controller.{old}.kind" in str(info.value)
 
 
 @pytest.mark.parametrize(("declared", "actual"), [(1, 10), (10, 1), (50, 200)])
 def test_a_sensor_filter_mismatch_is_refused(tmp_path: Path, declared: int, actual: int) -> None:
     """The controller must be told the filter the readings come through: either way wrong."""
-    controller = ControllerConfig(sensor_filter_window=declared)
+    controller = ControllerConfig().replace(safety={"sensor_filter_window": declared})
     sensor = SensorConfig(filter_window=actual)
     keys = [key for key, _ in sensor_mismatches(controller, sensor)]
-    assert keys == ["controller.sensor_filter_window"]
-    assert sensor_mismatches(controller.replace(sensor_filter_window=actual), sensor) == []
+    assert keys == ["controller.safety.sensor_filter_window"]
+    assert (
+        sensor_mismatches(controller.replace(safety={"sensor_filter_window": actual}), sensor) == []
+    )
     path = tmp_path / "mismatch.toml"
     text = _apply(BASE_TOML, "sensor_filter_window = 10", f"sensor_filter_window = {declared}")
     text = _apply(text, "\nfilter_window = 10\n", f"\nfilter_window = {actual}\n")
     path.write_text(text, encoding="utf-8")
     with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
-    assert info.value.key == "controller.sensor_filter_window"
+    assert info.value.key == "controller.safety.sensor_filter_window"
     assert f"sensor.filter_window = {actual}" in str(info.value)
 
 
@@ -699,26 +747,30 @@ def test_a_too_small_noise_bound_is_refused(tmp_path: Path) -> None:
     # 5σ of sqrt(3 σ_f² + 3 (σ_t/L)²) / √N, plus the bias's norm √3 · 0.1 N.
     sigma = math.sqrt(3 * 0.05**2 + 3 * (0.0025 / 0.1) ** 2) / math.sqrt(10)
     assert needed == pytest.approx(5 * sigma + math.sqrt(3) * 0.1, rel=1e-12)
-    controller = ControllerConfig(sensor_filter_window=10, limit_length=0.1)
-    assert sensor_mismatches(controller.replace(noise_bound=needed), sensor) == []
-    too_small = controller.replace(noise_bound=0.99 * needed)
-    assert [key for key, _ in sensor_mismatches(too_small, sensor)] == ["controller.noise_bound"]
+    controller = ControllerConfig().replace(
+        safety={"sensor_filter_window": 10, "limit_length": 0.1}
+    )
+    assert sensor_mismatches(controller.replace(safety={"noise_bound": needed}), sensor) == []
+    too_small = controller.replace(safety={"noise_bound": 0.99 * needed})
+    assert [key for key, _ in sensor_mismatches(too_small, sensor)] == [
+        "controller.safety.noise_bound"
+    ]
     # Both wrong: both named.
-    both = too_small.replace(sensor_filter_window=1)
+    both = too_small.replace(safety={"sensor_filter_window": 1})
     assert [key for key, _ in sensor_mismatches(both, sensor)] == [
-        "controller.sensor_filter_window",
-        "controller.noise_bound",
+        "controller.safety.sensor_filter_window",
+        "controller.safety.noise_bound",
     ]
     path = tmp_path / "noisy.toml"
     text = _apply(BASE_TOML, "force_noise = 0.01", "force_noise = 0.5")  # needs ~1.37 N
     path.write_text(text, encoding="utf-8")
     with pytest.raises(InvalidProblemError) as info:
         load_problem(path)
-    assert info.value.key == "controller.noise_bound"
+    assert info.value.key == "controller.safety.noise_bound"
     assert "noisy.toml" in str(info.value)
     covered = _apply(text, "noise_bound = 0.5", "noise_bound = 1.5")
     path.write_text(covered, encoding="utf-8")
-    assert load_problem(path).controller.noise_bound == 1.5
+    assert load_problem(path).controller.safety.noise_bound == 1.5
 
 
 def test_element_not_a_table_names_the_element(tmp_path: Path) -> None:

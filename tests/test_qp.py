@@ -164,8 +164,8 @@ def test_tangent_plane_keeps_predicted_wrench_under_the_limit(recorded_ticks):
     """‖Γ w⁺‖ <= w_lim + 3Δ²/‖Γ w_e‖ (the trust region bounds the tangent-plane error), in the
     planning row's metric: the limit's fixed ‖[f; m/L]‖ (``planning_metric="fixed"``)."""
     config = load_problem("problems/triangle_goal_b.toml").controller
-    assert config.planning_metric == "fixed"
-    length = config.limit_length
+    assert config.planning.metric == "fixed"
+    length = config.safety.limit_length
     workspace = OsqpWorkspace()
     for tick in recorded_ticks:
         out = workspace.solve(tick)
@@ -189,7 +189,7 @@ def test_above_the_limit_the_qp_stays_feasible_and_reduces_the_wrench():
     assert out.status is SolveStatus.OPTIMAL
     assert out.slack > 0.0
     predicted = tick.predicted_wrench(out.twist, K, CONFIG.dt)
-    length = CONFIG.limit_length  # the planning row's metric (planning_metric="fixed")
+    length = CONFIG.safety.limit_length  # the planning row's metric (planning_metric="fixed")
     assert weighted_wrench_norm(predicted, length) < weighted_wrench_norm(wrench, length)
     del rng
 
@@ -200,7 +200,7 @@ def test_barrier_form_approaches_the_limit_gradually():
     wrench = np.array([20.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     goal = ROOT_POSE * pin.SE3(np.eye(3), np.array([-0.05, 0.0, 0.0]))
     plain = build_qp(ROOT_POSE, goal, wrench, K, CONFIG)
-    barrier = build_qp(ROOT_POSE, goal, wrench, K, CONFIG.replace(barrier_gamma=0.01))
+    barrier = build_qp(ROOT_POSE, goal, wrench, K, CONFIG.replace(planning={"barrier_gamma": 0.01}))
     assert np.isclose(barrier.h[0], 0.01 * plain.h[0])
     growth = barrier.limit_row @ OsqpWorkspace().solve(barrier).twist
     assert growth <= 0.01 * barrier.limit_value + 1e-6
@@ -274,10 +274,14 @@ def test_nominal_twist_moves_straight_in_pose_space(speed_scale):
     into the speed bounds (times ``speed_scale``): translation and rotation stay in step."""
     goal = ROOT_POSE * pin.SE3(pin.exp3(np.array([-0.3, 0.1, 0.05])), np.array([0.02, -0.04, 0.01]))
     K = np.diag([600.0, 500.0, 400.0, 2.0, 3.0, 1.0])
-    config = CONFIG.replace(kappa=0.0)  # κE would tilt the Newton step by κK_s (0.3 % here)
+    config = CONFIG.replace(
+        planning={"kappa": 0.0}
+    )  # κE would tilt the Newton step by κK_s (0.3 % here)
     tick = build_qp(ROOT_POSE, goal, np.zeros(6), K, config, speed_scale=speed_scale)
     twist = solve_reference(tick, "clarabel").twist
-    bound = np.array([CONFIG.max_linear_speed] * 3 + [CONFIG.max_angular_speed] * 3)
+    bound = np.array(
+        [CONFIG.planning.max_linear_speed] * 3 + [CONFIG.planning.max_angular_speed] * 3
+    )
     direction = tick.pose_error / np.max(np.abs(tick.pose_error) / bound)
     assert np.allclose(twist, speed_scale * direction, rtol=2e-3, atol=1e-7)
     assert np.max(np.abs(twist) / bound) == pytest.approx(speed_scale, rel=2e-3)

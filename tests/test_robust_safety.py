@@ -214,7 +214,7 @@ def test_standing_at_the_goal_above_the_limit_is_not_goal_reached():
     """The issue's reproduction: at the goal with a measured 40 N (1.6 w_max)."""
     robot = sm.Puma560()
     goal = robot.fk(robot.qn)
-    config = sm.ControllerConfig(estimator="probe", lag_check=False)
+    config = sm.ControllerConfig().replace(estimator={"kind": "probe"}, safety={"lag_check": False})
     manip = sm.SafeManipulator(robot, goal, config)
     statuses = set()
     for _ in range(50):
@@ -245,7 +245,7 @@ def test_a_disturbance_past_the_limit_is_retraced_away_without_a_model():
         w = problem.environment.wrench(frame.actInv(robot.fk(q))) * (1.6 if k >= 4000 else 1.0)
         w_world = np.concatenate([frame.rotation @ w[:3], frame.rotation @ w[3:]])
         result = manip.step(q, w_world)
-        ratios.append(weighted_wrench_norm(w_world, L) / config.w_max)
+        ratios.append(weighted_wrench_norm(w_world, L) / config.safety.w_max)
         statuses.append(result.status)
         q = q + result.qdot * config.dt
     assert statuses[3999] is sm.Status.GOAL_REACHED  # it was at the goal
@@ -265,7 +265,9 @@ def test_an_answer_that_needs_more_slack_than_standing_still_is_not_optimal():
     pose = robot.fk(problem.q0)
     K = problem.environment.stiffness(pin.SE3.Identity())
     config = problem.controller
-    wrench = np.array([(1.0 - config.safety_margin) * config.w_max, 0.0, 0.0, 0.0, 0.0, 0.0])
+    wrench = np.array(
+        [(1.0 - config.planning.safety_margin) * config.safety.w_max, 0.0, 0.0, 0.0, 0.0, 0.0]
+    )
     goal = pose * pin.SE3(np.eye(3), np.array([0.05, 0.05, 0.0]))
     tick = sm.planning.build_qp(pose, goal, wrench, K, config)
     assert tick.required_slack(np.zeros(6)) == pytest.approx(0.0, abs=1e-12)  # at the limit
@@ -346,7 +348,7 @@ def _with_sensor(problem: sm.ManipulationProblem, sensor: str) -> sm.Manipulatio
             filter_window=window,
         ),
         controller=problem.controller.replace(
-            sensor_filter_window=declared, estimator_filter_window=1
+            safety={"sensor_filter_window": declared}, estimator={"filter_window": 1}
         ),
     )
 
@@ -402,7 +404,7 @@ def test_the_issue_blind_bushing_stops_within_the_limit():
         environment=env,
         goal=pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.05])),
         sensor=SensorConfig(),
-        controller=base.controller.replace(estimator="probe", estimator_filter_window=1),
+        controller=base.controller.replace(estimator={"kind": "probe", "filter_window": 1}),
     )
     blind = np.diag([1000.0, 1000.0, 0.0, 5.0, 5.0, 5.0])
     outcome = closed_loop(
@@ -442,5 +444,7 @@ def test_a_sudden_stiff_spring_never_breaks_the_limit():
 @pytest.mark.parametrize("latency", [1, 3])
 def test_a_declared_command_latency_keeps_the_limit(latency):
     problem = sm.load_problem("problems/triangle_goal_b.toml")
-    problem = problem.replace(controller=problem.controller.replace(command_latency=latency))
+    problem = problem.replace(
+        controller=problem.controller.replace(safety={"command_latency": latency})
+    )
     _check(closed_loop(problem))

@@ -130,19 +130,19 @@ class TickState:
     @property
     def wrench_limit(self) -> float:
         """w_lim = (1 − margin)·w_max [N]: the planning limit."""
-        return (1.0 - self.config.safety_margin) * self.config.w_max
+        return (1.0 - self.config.planning.safety_margin) * self.config.safety.w_max
 
     @cached_property
     def limit(self) -> LimitGeometry:
         """The planning limit's tangent plane at the measured wrench, in its metric."""
         c = self.config
-        length = self.alpha if c.planning_metric == "paper" else c.limit_length
+        length = self.alpha if c.planning.metric == "paper" else c.safety.limit_length
         gamma_w = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
         weighted = gamma_w * self.wrench
         norm = float(np.linalg.norm(weighted))
-        normal = weighted / max(norm, 1e-9 * c.w_max)
+        normal = weighted / max(norm, 1e-9 * c.safety.w_max)
         rate = (gamma_w[:, None] * self.stiffness) * c.dt  # Γ₆ K̂ dt
-        gamma = 1.0 if c.barrier_gamma is None else c.barrier_gamma
+        gamma = 1.0 if c.planning.barrier_gamma is None else c.planning.barrier_gamma
         return LimitGeometry(gamma_w, self.wrench_limit - norm, rate, -(normal @ rate), gamma)
 
 
@@ -197,7 +197,7 @@ class ElasticEnergy:
     """κ times the elastic energy (Eq. 9), E(δ) ≈ E − w_eᵀδ + ½ δᵀK_sδ: H = κK_s, g = −κw_e."""
 
     def objective(self, state: TickState) -> Objective:
-        kappa = state.config.kappa
+        kappa = state.config.planning.kappa
         return Objective(kappa * state.stiffness_psd, -kappa * state.wrench)
 
 
@@ -222,7 +222,7 @@ class WrenchTrustRegion:
     name: str = "trust_region"
 
     def rows(self, state: TickState) -> Rows:
-        trust = state.config.wrench_trust_region
+        trust = state.config.planning.wrench_trust_region
         return _rows(state.limit.rate, -trust, trust)
 
 

@@ -3,7 +3,7 @@
 A planner gets a :class:`PlanRequest` (the measured pose and wrench, the estimate, the safety
 layer's twist bounds) and returns a :class:`Plan`. The controller scales whatever it returns
 into the safety budget, so a planner only decides how well the robot moves, never whether the
-environment is safe. :data:`PLANNERS` maps ``ControllerConfig.planner`` names to factories.
+environment is safe. :data:`PLANNERS` maps ``PlanningConfig.planner`` names to factories.
 """
 
 from __future__ import annotations
@@ -178,8 +178,10 @@ class PotentialPlanner:
 
     def plan(self, r: PlanRequest) -> Plan:
         c = r.config
-        length = r.alpha if c.planning_metric == "paper" else c.limit_length
-        limit_value = (1.0 - c.safety_margin) * c.w_max - weighted_wrench_norm(r.wrench, length)
+        length = r.alpha if c.planning.metric == "paper" else c.safety.limit_length
+        limit_value = (1.0 - c.planning.safety_margin) * c.safety.w_max - weighted_wrench_norm(
+            r.wrench, length
+        )
         start = time.perf_counter()
         twist = potential_twist(r.pose, r.goal, r.wrench, r.stiffness, r.energy, c)
         elapsed = time.perf_counter() - start
@@ -189,14 +191,14 @@ class PotentialPlanner:
 
 
 def _qp_planner(config: ControllerConfig) -> Planner:
-    return QPPlanner(make_tick_solver(config.solver, config.fast_path))
+    return QPPlanner(make_tick_solver(config.planning.solver, config.planning.fast_path))
 
 
 def _potential_planner(config: ControllerConfig) -> Planner:
     return PotentialPlanner()
 
 
-#: Planners by ``ControllerConfig.planner`` name: factories of the config.
+#: Planners by ``PlanningConfig.planner`` name: factories of the config.
 PLANNERS: dict[str, Callable[[ControllerConfig], Planner]] = {
     "qp": _qp_planner,
     "potential": _potential_planner,

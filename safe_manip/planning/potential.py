@@ -28,7 +28,7 @@ GRADIENT_STEP = 1e-6
 
 def _limit_length(config: ControllerConfig, alpha: float) -> float:
     """Length [m] of the planning limit's metric: the fixed L, or α̂ as in the paper."""
-    return alpha if config.planning_metric == "paper" else config.limit_length
+    return alpha if config.planning.metric == "paper" else config.safety.limit_length
 
 
 def potential(
@@ -46,11 +46,11 @@ def potential(
     task = float(np.sum((task_weights(alpha) * error) ** 2))
     K_s = symmetric_psd_part(stiffness)
     predicted_energy = energy - float(wrench @ delta) + 0.5 * float(delta @ K_s @ delta)
-    w_lim = (1.0 - config.safety_margin) * config.w_max
+    w_lim = (1.0 - config.planning.safety_margin) * config.safety.w_max
     gap = w_lim - weighted_wrench_norm(wrench - stiffness @ delta, _limit_length(config, alpha))
     if gap <= 0.0:
         return float("inf")
-    return task + config.kappa * predicted_energy + config.barrier_rho / gap
+    return task + config.planning.kappa * predicted_energy + config.planning.barrier_rho / gap
 
 
 def potential_twist(
@@ -86,7 +86,9 @@ def potential_twist(
         weights = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
         gradient = -stiffness.T @ (weights**2 * wrench)
         gradient /= max(float(np.linalg.norm(gradient)), 1e-12)
-    twist = -0.5 * config.task_gain * gradient
-    limits = np.array([config.max_linear_speed] * 3 + [config.max_angular_speed] * 3)
+    twist = -0.5 * config.planning.task_gain * gradient
+    limits = np.array(
+        [config.planning.max_linear_speed] * 3 + [config.planning.max_angular_speed] * 3
+    )
     peak = float(np.max(np.abs(twist) / limits))
     return twist / peak if peak > 1.0 else twist

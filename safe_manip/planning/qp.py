@@ -301,7 +301,7 @@ def build_qp(
     # The box: speed bounds, within the safety layer's budget. Below full speed it shrinks too
     # (around the excitation): recovering from above the limit with a K̂ known to be wrong must
     # be slow as well.
-    v, w = config.max_linear_speed, config.max_angular_speed
+    v, w = config.planning.max_linear_speed, config.planning.max_angular_speed
     bound = np.array([v, v, v, w, w, w])
     if twist_limit is not None:
         bound = np.minimum(bound, twist_limit)
@@ -343,7 +343,7 @@ def build_qp(
         limit_value=limit.limit_value,
         limit_row=limit.row,
         wrench_rate=limit.rate,
-        trust=config.wrench_trust_region,
+        trust=config.planning.wrench_trust_region,
         gamma=limit.gamma,
         part_rows=part_rows,
     )
@@ -362,14 +362,14 @@ def _objective(
     """
     dt = config.dt
     hessian = sum((term.H for term in terms[1:]), terms[0].H)
-    hessian = hessian + config.regularization * np.eye(N_TWIST)
+    hessian = hessian + config.planning.regularization * np.eye(N_TWIST)
     gradient = sum((term.g for term in terms[1:]), terms[0].g)
-    step = min(1.0, config.task_gain * dt)
+    step = min(1.0, config.planning.task_gain * dt)
     P = np.zeros((N_VARS, N_VARS))
     P[:N_TWIST, :N_TWIST] = 0.5 * (hessian + hessian.T)
     # A tiny curvature on the slack makes P positive definite (dual active-set solvers such
     # as quadprog need it) without spoiling the exact ℓ1 penalty.
-    P[N_TWIST, N_TWIST] = config.regularization
+    P[N_TWIST, N_TWIST] = config.planning.regularization
     # The quadratic's minimiser, the nominal twist ν = −(c/dt) H⁻¹ g, scaled as a whole into
     # the speed bounds (less the excitation's share) rather than clipped per axis by the
     # solver: the gripper then moves straight in pose space, translation and rotation in step,
@@ -380,7 +380,7 @@ def _objective(
     peak = np.abs(nominal)
     scale = float(np.min(room[peak > 0] / peak[peak > 0], initial=1.0))
     target = min(1.0, scale) * nominal + shift
-    return P, np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.slack_weight]])
+    return P, np.concatenate([-(P[:N_TWIST, :N_TWIST] @ target), [config.planning.slack_weight]])
 
 
 def _stack(parts: Sequence[QPConstraint], state: TickState) -> tuple[Rows, dict[str, slice]]:

@@ -358,7 +358,7 @@ class OsqpWorkspace:
 class DaqpWorkspace:
     """The tick QP solved exactly by DAQP's dual active-set method, called directly.
 
-    ``ControllerConfig(solver="daqp")`` with ``fast_path``: on this 7-variable QP an
+    ``PlanningConfig(solver="daqp")`` with ``fast_path``: on this 7-variable QP an
     active-set solve is exact and takes a bounded number of iterations, where ADMM needs
     hundreds at the wrench limit's degenerate active set (solve ~11 µs against OSQP's ~135 µs
     on the goal-B replay, the same twists to 1e-15). The same variable scaling and the same

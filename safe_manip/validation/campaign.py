@@ -87,7 +87,7 @@ __all__ = [
 LIMIT_SLACK = 1.01
 
 #: L [m] of the limit's metric for the campaign's trials (the default controller's).
-LIMIT_LENGTH = ControllerConfig().limit_length
+LIMIT_LENGTH = ControllerConfig().safety.limit_length
 
 #: Faults a random trial may carry (``"none"``: an ideal sensor, nothing injected).
 FAULTS = (
@@ -470,13 +470,15 @@ class SafetyChecker:
             self.status[k] = "exception"
             return True
         state = result.status.value
-        ratio = weighted_wrench_norm(w_true, c.limit_length) / c.w_max
-        f_ratio = float(np.linalg.norm(w_true[:3])) / c.w_max
+        ratio = weighted_wrench_norm(w_true, c.safety.limit_length) / c.safety.w_max
+        f_ratio = float(np.linalg.norm(w_true[:3])) / c.safety.w_max
         self.status[k] = state
         self.wrench_ratio[k] = ratio
         self.force_ratio[k] = f_ratio
         # α is axis-invariant: the true K in world axes gives the same α as in the task frame
-        self.ratio_true_alpha[k] = _ratio(w_true, record.stiffness_true, result.alpha)[0] / c.w_max
+        self.ratio_true_alpha[k] = (
+            _ratio(w_true, record.stiffness_true, result.alpha)[0] / c.safety.w_max
+        )
         goal = loop.goal_world.translation
         self.position_error[k] = float(np.linalg.norm(goal - record.pose_world.translation))
         if not np.all(np.isfinite(w_true)):
@@ -549,12 +551,16 @@ def closed_loop(
     config = problem.controller
     disturbances: list[Any] = []
     solver: TickSolver | None = None
-    if config.planner == "qp":
-        if plan.solver_max_iter is not None and config.solver == "osqp" and config.fast_path:
+    if config.planning.planner == "qp":
+        if (
+            plan.solver_max_iter is not None
+            and config.planning.solver == "osqp"
+            and config.planning.fast_path
+        ):
             solver = OsqpWorkspace({"max_iter": int(plan.solver_max_iter)})
         if plan.solver_failure_probability > 0.0:
             rng = np.random.default_rng(plan.seed)
-            inner = solver or make_tick_solver(config.solver, config.fast_path)
+            inner = solver or make_tick_solver(config.planning.solver, config.planning.fast_path)
             solver = FailingSolver(inner, plan.solver_failure_probability, rng)
             disturbances.append(solver)
     if plan.bias_drift:
@@ -658,20 +664,20 @@ def reachability(
         The :class:`Reachability` verdict, in the limit's fixed metric.
     """
     config = ControllerConfig() if config is None else config
-    length = config.limit_length
-    w_lim = (1.0 - config.safety_margin) * config.w_max
+    length = config.safety.limit_length
+    w_lim = (1.0 - config.planning.safety_margin) * config.safety.w_max
     peak = _path_peak(environment, goal, samples, length)
     w_goal, K_goal = environment.wrench_and_stiffness(goal)
     # The controller stops within goal_tolerance (α-weighted: at most that in position) of the
     # goal: the goal is unreachable only if the whole tolerance ball is over the limit.
-    goal_norm = _tolerance_ball_low(w_goal, K_goal, length, config.goal_tolerance)
+    goal_norm = _tolerance_ball_low(w_goal, K_goal, length, config.planning.goal_tolerance)
     if peak <= REACHABLE_FRACTION * w_lim:
         verdict = "reachable"
     elif goal_norm > UNREACHABLE_FACTOR * w_lim:
         verdict = "unreachable"
     else:
         verdict = "borderline"
-    return Reachability(peak / config.w_max, goal_norm / config.w_max, verdict)
+    return Reachability(peak / config.safety.w_max, goal_norm / config.safety.w_max, verdict)
 
 
 # ---------------------------------------------------------------------------- the generator
@@ -862,7 +868,7 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
     springs = [e for e in elements if isinstance(e, LineSpring)]
     others = [e for e in elements if not isinstance(e, LineSpring)]
     base = ControllerConfig()
-    w_lim = (1.0 - base.safety_margin) * base.w_max
+    w_lim = (1.0 - base.planning.safety_margin) * base.safety.w_max
     _relax_pretension(springs, others, 0.3 * w_lim)
     environment = SpringEnvironment(elements)
 
@@ -876,14 +882,17 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
 
     estimator = str(rng.choice(["rls", "probe"]))
     if estimator == "rls":  # the default warmup: a shorter one is not safe (tests/test_faults)
-        controller = base.replace(estimator="rls")
-        warmup = controller.estimator_warmup
+        controller = base.replace(estimator={"kind": "rls"})
+        warmup = controller.estimator.warmup
     else:  # the paper's probe, its legs shortened from 0.2 s to 0.075 s
-        controller = base.replace(estimator="probe", probe_duration=0.15)
+        controller = base.replace(estimator={"kind": "probe", "probe_duration": 0.15})
         warmup = 12 * 0.075
     distance = float(np.linalg.norm(goal.translation))
     angle = float(np.linalg.norm(pin.log3(goal.rotation)))
-    travel = max(distance / controller.max_linear_speed, angle / controller.max_angular_speed)
+    travel = max(
+        distance / controller.planning.max_linear_speed,
+        angle / controller.planning.max_angular_speed,
+    )
     duration = warmup + travel + 1.5  # [s]: convergence, and slack for held ticks
 
     weights = [3.0 if f == "none" else 1.0 for f in faults]
@@ -894,7 +903,7 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
     if fault == "sensor_noise":
         window = int(rng.choice([1, 10, 50]))
         sensor = SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=window)
-        controller = controller.replace(sensor_filter_window=window)
+        controller = controller.replace(safety={"sensor_filter_window": window})
         detail = {"force_noise_N": 0.05, "torque_noise_Nm": 0.0025, "filter_window": window}
     elif fault == "filter_mismatch":  # the sensor filters; the controller is told it does not
         window = int(rng.choice([50, 200]))
@@ -916,12 +925,14 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
         # A bias the controller cannot see, growing to at most half the safety margin by the
         # end of the run (√3 · rate · duration <= margin / 2), declared in the noise bound: the
         # guarantee covers the bias a user declares.
-        ceiling = 0.5 * base.safety_margin * base.w_max / (np.sqrt(3.0) * duration)
+        ceiling = 0.5 * base.planning.safety_margin * base.safety.w_max / (np.sqrt(3.0) * duration)
         rate = float(rng.uniform(0.2, 1.0) * ceiling)
         plan = dataclasses.replace(plan, bias_drift=rate)
-        torque_arm = 0.05 / controller.limit_length  # torque channels drift at rate × 0.05 m
+        torque_arm = 0.05 / controller.safety.limit_length  # torque channels drift at rate × 0.05 m
         bias = np.sqrt(3.0 * (1.0 + torque_arm**2)) * rate * duration
-        controller = controller.replace(noise_bound=controller.noise_bound + float(bias))
+        controller = controller.replace(
+            safety={"noise_bound": controller.safety.noise_bound + float(bias)}
+        )
         detail = {"bias_drift_N_per_s": rate, "declared_bias_N": float(bias)}
     elif fault == "solver_failure":
         p = float(rng.uniform(0.01, 0.2))
@@ -996,7 +1007,7 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
     record.update(
         family=trial.family,
         n_elements=len(problem.environment),
-        estimator=problem.controller.estimator,
+        estimator=problem.controller.estimator.kind,
         fault=trial.fault,
         fault_detail=trial.fault_detail,
         q0=[float(v) for v in problem.q0],
@@ -1004,7 +1015,7 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
         goal_rotation_rad=float(np.linalg.norm(pin.log3(goal.rotation))),
         duration_s=problem.duration,
         path_stiffness_N_per_m=path_stiffness(problem.environment, goal),
-        stiffness_bound_N_per_m=problem.controller.stiffness_bound,
+        stiffness_bound_N_per_m=problem.controller.safety.stiffness_bound,
         oracle={
             "path_peak_ratio": trial.reach.path_peak,
             "goal_ratio": trial.reach.goal_ratio,
