@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from . import kernels
 from ._validation import as_positive, as_se3, as_vector
 from .exceptions import InvalidArgumentError
 
@@ -37,7 +38,7 @@ __all__ = ["Arm", "JointRows", "ToolKinematics"]
 _LIMIT_MARGIN = 1e-12
 #: A joint-limit row's bounds are moved this much [rad/s] inside the room the joint has, so that a
 #: solver answer feasible to its tolerance still fits the final uniform scaling without loss.
-_ROW_MARGIN = 1e-9
+JOINT_ROW_MARGIN = 1e-9
 
 
 def _readonly(values: Any) -> np.ndarray:
@@ -183,9 +184,8 @@ class Arm:
             raise InvalidArgumentError(name, f"must be finite and > 0 for every joint, got {v_max}")
         self._q_lower = _readonly(lower)
         self._q_upper = _readonly(upper)
-        self._q_lower_list: list[float] = lower.tolist()
-        self._q_upper_list: list[float] = upper.tolist()
         self._v_max = _readonly(v_max)
+        self._no_motion = _readonly(np.zeros(n))
 
         if characteristic_length is None:
             characteristic_length = _default_length(model, self.frame_id)
@@ -460,16 +460,8 @@ class Arm:
         return inverse
 
     def _compute_scaled_inverse(self, J_s: np.ndarray) -> np.ndarray:
-        sigma_min = float(np.linalg.svd(J_s, compute_uv=False)[-1])
-        eps = self._damping_threshold
-        if sigma_min >= eps:
-            if self._n == 6:
-                return np.asarray(np.linalg.inv(J_s))
-            lam2 = 0.0
-        else:
-            lam2 = (1.0 - (sigma_min / eps) ** 2) * self._max_damping**2
         # J_sᵀ (J_s J_sᵀ + λ² I)⁻¹ = V diag(σ / (σ² + λ²)) Uᵀ, without forming the SVD.
-        return np.asarray(J_s.T @ np.linalg.inv(J_s @ J_s.T + lam2 * np.eye(6)))
+        return kernels.damped_inverse(J_s, self._damping_threshold, self._max_damping)
 
     def velocity_map(self, q: Any, *, jacobian: Any = None) -> np.ndarray:
         """M(q) (n, 6): the joint velocity q̇ = M ξ that :meth:`twist_to_qdot` starts from.
@@ -506,8 +498,12 @@ class Arm:
         dt = as_positive(dt, "dt")
         bound = np.asarray(twist_bound, dtype=float)
         M = self.velocity_map(q, jacobian=jacobian)
-        upper = np.minimum(self._v_max, np.maximum((self._q_upper - q) / dt, 0.0)) - _ROW_MARGIN
-        lower = np.maximum(-self._v_max, np.minimum((self._q_lower - q) / dt, 0.0)) + _ROW_MARGIN
+        upper = (
+            np.minimum(self._v_max, np.maximum((self._q_upper - q) / dt, 0.0)) - JOINT_ROW_MARGIN
+        )
+        lower = (
+            np.maximum(-self._v_max, np.minimum((self._q_lower - q) / dt, 0.0)) + JOINT_ROW_MARGIN
+        )
         upper = np.maximum(upper, 0.0)
         lower = np.minimum(lower, 0.0)
         reach = np.abs(M) @ bound
@@ -615,28 +611,20 @@ class Arm:
     ) -> float:
         """Largest s in [0, wanted] with start + s·direction within the speed (and, given dt,
         position) limits; start (default 0) is itself within them."""
-        scale = wanted
-        base = np.zeros(self._n) if start is None else start
-        for d_i, b_i, q_i, lower, upper, v_i in zip(
-            direction.tolist(),
-            base.tolist(),
-            q.tolist(),
-            self._q_lower_list,
-            self._q_upper_list,
-            self._v_max.tolist(),
-            strict=True,
-        ):
-            if d_i == 0.0:  # joints that do not move never limit the scale
-                continue
-            room = (v_i - b_i) if d_i > 0.0 else (v_i + b_i)
-            if dt is not None:
-                if d_i > 0.0:
-                    position = (upper - q_i - _LIMIT_MARGIN) / dt - b_i
-                else:
-                    position = (q_i - lower - _LIMIT_MARGIN) / dt + b_i
-                room = min(room, position)
-            scale = min(scale, max(room, 0.0) / max(abs(d_i), 1e-300))
-        return scale
+        base = self._no_motion if start is None else start
+        return float(
+            kernels.joint_room(
+                q,
+                direction,
+                wanted,
+                0.0 if dt is None else dt,
+                base,
+                self._q_lower,
+                self._q_upper,
+                self._v_max,
+                _LIMIT_MARGIN,
+            )
+        )
 
 
 def _locked(model: pin.Model, locked_joints: dict[str, float] | None) -> pin.Model:

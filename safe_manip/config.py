@@ -165,6 +165,10 @@ class PlanningConfig(_Record):
             (Algorithm 1).
         filter_window: length of the controller's moving average of the readings for the QP's
             linearisation point [samples]; its lag is undone with K̂.
+        compiled: build the QP of the default parts with the fused compiled kernel
+            (:mod:`safe_manip.planning.compiled`); ``False`` builds it from the readable parts
+            (the reference; the two are tested equal). User-defined parts always use the
+            readable path.
     """
 
     planner: str = "qp"
@@ -183,6 +187,7 @@ class PlanningConfig(_Record):
     barrier_rho: float = 2e-6
     goal_tolerance: float = 5e-4
     filter_window: int = 20
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         _check_choice(self, "planner", PLANNERS)
@@ -190,7 +195,7 @@ class PlanningConfig(_Record):
             raise InvalidArgumentError(
                 "solver", f"must be a qpsolvers backend name, got {self.solver!r}"
             )
-        _check_bool(self, "fast_path")
+        _check_bool(self, "fast_path", "compiled")
         _check_choice(self, "metric", PLANNING_METRICS)
         _check_range(self, "safety_margin", 0.0, 1.0, high_open=True)
         if self.barrier_gamma is not None:

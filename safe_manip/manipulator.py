@@ -219,7 +219,9 @@ class SafeManipulator:
                 tick_solver = solver or make_tick_solver(
                     self.config.planning.solver, self.config.planning.fast_path
                 )
-                planner = QPPlanner(tick_solver, constraints)
+                planner = QPPlanner(
+                    tick_solver, constraints, compiled=self.config.planning.compiled
+                )
             else:
                 planner = PLANNERS[self.config.planning.planner](self.config)
         elif solver is not None or constraints:

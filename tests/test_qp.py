@@ -16,6 +16,7 @@ from safe_manip.environment import LineSpring, SpringEnvironment
 from safe_manip.planning import OsqpWorkspace, SolveStatus, build_qp, solve_reference
 from safe_manip.planning.qp import N_TWIST, symmetric_psd_part
 from safe_manip.planning.solvers import FEASIBILITY_TOL, REFERENCE_SETTINGS, constraint_violation
+from safe_manip.recording import load_ticks
 from safe_manip.spatial import apply_twist, weighted_wrench_norm
 
 CONFIG = ControllerConfig()
@@ -107,16 +108,13 @@ def test_cvxpy_reference_model_agrees():
     assert np.allclose(x.value[:N_TWIST], solve_reference(tick, "osqp").twist, atol=1e-5)
 
 
-def _recorded_ticks(n: int = 300) -> list:
-    """Ticks of the triangle goal-B run after the probe, including ticks at the limit."""
-    from safe_manip import simulate
-
-    problem = load_problem("problems/triangle_goal_b.toml")
-    episode = simulate(problem, record_qp=True)
-    ticks = episode.qp
-    assert len(ticks) > n
-    stride = max(1, len(ticks) // n)
-    return ticks[::stride]
+def _recorded_ticks() -> list:
+    """The committed ticks of the triangle goal-B run (``data/ticks``, scripts/record_ticks.py),
+    after the probe and including ticks at the limit: a fixed set, where a fresh run's ticks
+    would move with every change of rounding (the limit's degenerate ticks with them)."""
+    ticks = load_ticks("data/ticks/triangle_goal_b.npz")
+    assert len(ticks) >= 200
+    return ticks
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +126,7 @@ def recorded_ticks():
     strict=True,
     reason="issue 11 regression, open: at the planning limit the safety budget's twist bounds "
     "make a degenerate active set (limit row + 2-4 box bounds) on which the OSQP fast path fails "
-    "on 2 of 311 recorded ticks (max iterations / inaccurate); DAQP and Clarabel agree to 5e-9",
+    "on 2 of the 200 committed ticks (max iterations / inaccurate); DAQP and Clarabel agree",
 )
 def test_fast_path_matches_reference_on_recorded_ticks(recorded_ticks):
     """Same answers within 1e-6. The cold reference (qpsolvers → fresh OSQP) may, rarely, run
@@ -291,7 +289,7 @@ def test_nominal_twist_moves_straight_in_pose_space(speed_scale):
     strict=True,
     reason="issue 11 regression, open: at the planning limit the safety budget's twist bounds "
     "make a degenerate active set (limit row + 2-4 box bounds) on which the OSQP fast path fails "
-    "on 2 of 311 recorded ticks (max iterations / inaccurate); DAQP and Clarabel agree to 5e-9",
+    "on 2 of the 200 committed ticks (max iterations / inaccurate); DAQP and Clarabel agree",
 )
 def test_daqp_fast_path_matches_the_osqp_fast_path(recorded_ticks):
     """DAQP called directly (``solver="daqp"``) solves the same ticks to the same twists."""

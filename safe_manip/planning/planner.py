@@ -21,7 +21,7 @@ from ..exceptions import InvalidArgumentError
 from ..spatial import weighted_wrench_norm
 from .parts import ObjectiveTerm, QPConstraint
 from .potential import potential_twist
-from .qp import TickQP, build_qp, default_constraints
+from .qp import TickQP, build_default_qp, build_qp, default_constraints
 from .solvers import SolveStatus, TickSolver, make_tick_solver
 
 __all__ = ["PLANNERS", "Plan", "PlanRequest", "Planner", "PotentialPlanner", "QPPlanner"]
@@ -114,6 +114,8 @@ class QPPlanner:
         constraints: extra constraint parts after the defaults (wrench limit, trust region,
             joint limits).
         objectives: the objective terms (default: pose task and elastic energy).
+        compiled: build the QP of the default parts with the fused compiled kernel
+            (:mod:`~safe_manip.planning.compiled`; ``False``: the readable parts, the reference).
     """
 
     slows_to_explore = True
@@ -123,6 +125,8 @@ class QPPlanner:
         solver: TickSolver,
         constraints: Sequence[QPConstraint] = (),
         objectives: Sequence[ObjectiveTerm] | None = None,
+        *,
+        compiled: bool = True,
     ) -> None:
         if not isinstance(solver, TickSolver):
             raise InvalidArgumentError("solver", "must have solve(tick) -> SolveOutcome")
@@ -134,9 +138,31 @@ class QPPlanner:
         self.solver = solver
         self.extra_constraints = tuple(constraints)
         self.objectives = None if objectives is None else tuple(objectives)
+        #: the fused compiled kernel builds the QP (only with the default parts)
+        self.compiled = compiled and not self.extra_constraints and self.objectives is None
 
     def build(self, r: PlanRequest) -> TickQP:
-        """The tick's QP (inspectable, re-solvable with any qpsolvers backend)."""
+        """The tick's QP (inspectable, re-solvable with any qpsolvers backend).
+
+        With only the default parts and ``compiled``, the fused compiled kernel builds it
+        (:func:`~safe_manip.planning.qp.build_default_qp`); otherwise the parts do.
+        """
+        if self.compiled and r.robot is not None and r.q is not None and r.jacobian is not None:
+            return build_default_qp(
+                r.pose,
+                r.goal,
+                r.wrench,
+                r.stiffness,
+                r.config,
+                r.alpha,
+                r.stiffness_psd,
+                r.excitation,
+                r.speed_scale,
+                r.twist_limit,
+                robot=r.robot,
+                q=r.q,
+                jacobian=r.jacobian,
+            )
         parts = (*default_constraints(r.robot is not None), *self.extra_constraints)
         return build_qp(
             r.pose,
@@ -191,7 +217,8 @@ class PotentialPlanner:
 
 
 def _qp_planner(config: ControllerConfig) -> Planner:
-    return QPPlanner(make_tick_solver(config.planning.solver, config.planning.fast_path))
+    solver = make_tick_solver(config.planning.solver, config.planning.fast_path)
+    return QPPlanner(solver, compiled=config.planning.compiled)
 
 
 def _potential_planner(config: ControllerConfig) -> Planner:

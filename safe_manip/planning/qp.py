@@ -71,6 +71,8 @@ import numpy as np
 import pinocchio as pin
 import qpsolvers
 
+from .. import kernels
+from ..arm import JOINT_ROW_MARGIN
 from ..config import ControllerConfig
 from ..spatial import pose_error, stiffness_alpha, symmetric_psd_part
 from .parts import (
@@ -94,6 +96,7 @@ __all__ = [
     "N_TWIST",
     "N_VARS",
     "TickQP",
+    "build_default_qp",
     "build_qp",
     "default_constraints",
     "default_objectives",
@@ -136,8 +139,6 @@ class TickQP(qpsolvers.Problem):
         gamma: barrier rate γ (1 for the plain limit).
     """
 
-    G: np.ndarray
-    h: np.ndarray
     lb: np.ndarray
     ub: np.ndarray
 
@@ -160,10 +161,11 @@ class TickQP(qpsolvers.Problem):
         gamma: float,
         part_rows: dict[str, slice] | None = None,
     ) -> None:
-        rows = Rows(*(np.asarray(a, dtype=float) for a in rows))
-        G, h = one_sided(*rows)
-        super().__init__(P, q, G, h, lb=lb, ub=ub)
-        self.rows = rows
+        # Not qpsolvers.Problem.__init__: its one-sided G, h are made on first use (a tick's
+        # solvers take the two-sided rows; recording or a qpsolvers backend asks for G, h).
+        self.P, self.q, self.A, self.b, self.lb, self.ub = P, q, None, None, lb, ub
+        self.rows = Rows(*(np.asarray(a, dtype=float) for a in rows))
+        self._one_sided: tuple[np.ndarray, np.ndarray] | None = None
         self.part_rows = {} if part_rows is None else dict(part_rows)
         self.alpha = alpha
         self.pose_error = pose_error
@@ -174,6 +176,20 @@ class TickQP(qpsolvers.Problem):
         self.wrench_rate = wrench_rate
         self.trust = trust
         self.gamma = gamma
+
+    @property
+    def G(self) -> np.ndarray:  # type: ignore[override]  # noqa: N802 - qpsolvers' name
+        """The rows one-sided, ``G x <= h`` (:func:`one_sided`)."""
+        if self._one_sided is None:
+            self._one_sided = one_sided(*self.rows)
+        return self._one_sided[0]
+
+    @property
+    def h(self) -> np.ndarray:  # type: ignore[override]
+        """Right-hand side of :attr:`G`."""
+        if self._one_sided is None:
+            self._one_sided = one_sided(*self.rows)
+        return self._one_sided[1]
 
     @property
     def problem(self) -> qpsolvers.Problem:
@@ -347,6 +363,99 @@ def build_qp(
         gamma=limit.gamma,
         part_rows=part_rows,
     )
+
+
+def build_default_qp(
+    pose: pin.SE3,
+    goal: pin.SE3,
+    wrench: np.ndarray,
+    stiffness: np.ndarray,
+    config: ControllerConfig,
+    alpha: float,
+    stiffness_psd: np.ndarray,
+    excitation: np.ndarray | None,
+    speed_scale: float,
+    twist_limit: np.ndarray | None,
+    *,
+    robot: Any,
+    q: np.ndarray,
+    jacobian: np.ndarray,
+) -> TickQP:
+    """:func:`build_qp` with the default parts, fused and compiled (:func:`.kernels.assemble`).
+
+    The same QP as ``build_qp(..., robot=robot, q=q, jacobian=jacobian)`` with the default
+    objective terms and constraints (equal to <= 1e-12, ``tests/test_kernels.py``), in one
+    compiled call. ``alpha`` and ``stiffness_psd`` are required (the controller has them).
+    """
+    if not np.isfinite(alpha) or alpha <= 0.0:
+        alpha = DEFAULT_ALPHA
+    c = config.planning
+    length = alpha if c.metric == "paper" else config.safety.limit_length
+    wrench_limit = (1.0 - c.safety_margin) * config.safety.w_max
+    gamma = 1.0 if c.barrier_gamma is None else c.barrier_gamma
+    params = np.array(
+        [
+            config.dt,
+            c.max_linear_speed,
+            c.max_angular_speed,
+            speed_scale,
+            c.kappa,
+            c.regularization,
+            c.task_gain,
+            c.slack_weight,
+            wrench_limit,
+            length,
+            config.safety.w_max,
+            gamma,
+            c.wrench_trust_region,
+            JOINT_ROW_MARGIN,
+        ]
+    )
+    error = pose_error(pose, goal)
+    wrench = np.asarray(wrench, dtype=float)
+    P, q_cost, A, lower, upper, lb, ub, limit_value = kernels.assemble(
+        error,
+        wrench,
+        np.asarray(stiffness, dtype=float),
+        stiffness_psd,
+        float(alpha),
+        _NO_LIMIT if twist_limit is None else twist_limit,
+        _NO_EXCITATION if excitation is None else np.asarray(excitation, dtype=float),
+        params,
+        robot.velocity_map(q, jacobian=jacobian),
+        q,
+        robot.q_lower,
+        robot.q_upper,
+        robot.v_max,
+    )
+    n = robot.n_joints
+    return TickQP(
+        P,
+        q_cost,
+        Rows(A, lower, upper),
+        lb,
+        ub,
+        alpha=float(alpha),
+        pose_error=error,
+        wrench=wrench,
+        wrench_limit=wrench_limit,
+        limit_value=limit_value,
+        limit_row=A[0, :N_TWIST],
+        wrench_rate=A[1 : 1 + N_TWIST, :N_TWIST],
+        trust=c.wrench_trust_region,
+        gamma=gamma,
+        part_rows={
+            "wrench_limit": slice(0, 1),
+            "trust_region": slice(1, 1 + N_TWIST),
+            "joint_limits": slice(1 + N_TWIST, 1 + N_TWIST + n),
+        },
+    )
+
+
+_NO_LIMIT = np.full(N_TWIST, np.inf)
+_NO_LIMIT.setflags(write=False)
+_NO_EXCITATION = np.zeros(N_TWIST)
+_NO_EXCITATION.setflags(write=False)
 
 
 def _objective(

@@ -20,6 +20,7 @@ import qpsolvers
 import scipy.sparse as sp
 from qpsolvers.warnings import SparseConversionWarning
 
+from .. import kernels
 from ..exceptions import InvalidArgumentError
 from .qp import N_TWIST, N_VARS, TickQP, one_sided
 
@@ -115,15 +116,21 @@ def _finish(tick: TickQP, x: np.ndarray | None, solve_time: float, why: str) -> 
             why or "solver returned no finite solution",
         )
     twist = x[:N_TWIST].copy()
-    violation = constraint_violation(tick, x)
+    # One compiled call for the checks: constraint_violation(tick, x), the wrench-limit row at
+    # ξ, the slack standing still needs, and tick.safe_scale(ξ) (tested equal to those).
+    A, lower, upper = tick.rows
+    violation, row_value, still, scale = kernels.verify(
+        A, lower, upper, tick.lb, tick.ub, tick.limit_row, tick.gamma, tick.limit_value, x, 1e-9
+    )
+    bound = tick.gamma * tick.limit_value
+    required = max(0.0, row_value - bound)
     # The least slack a tick needs is what standing still needs (ξ = 0 is feasible): an answer
     # that needs more asks for more wrench than standing still, whatever slack it reports.
-    excess = tick.required_slack(twist) - tick.required_slack(np.zeros(N_TWIST))
+    excess = required - still
     if violation <= FEASIBILITY_TOL and excess <= FEASIBILITY_TOL:
-        slack = max(float(x[N_TWIST]), tick.required_slack(twist))
-        active = abs(float(tick.limit_row @ twist) - slack - tick.gamma * tick.limit_value) < 1e-6
+        slack = max(float(x[N_TWIST]), required)
+        active = abs(row_value - slack - bound) < 1e-6
         return SolveOutcome(twist, slack, SolveStatus.OPTIMAL, solve_time, active)
-    scale = tick.safe_scale(twist)
     shrunk = scale * twist
     why = (
         f"answer violated constraints by {violation:.3g}"
@@ -376,22 +383,20 @@ class DaqpWorkspace:
         self.settings = settings
 
     def solve(self, tick: TickQP) -> SolveOutcome:
-        p = scaled_qp(tick)
-        finite = np.isfinite(p.lower) | np.isfinite(p.upper)  # rows that bind this tick
-        rows = np.ascontiguousarray(p.A[finite])
-        upper = np.concatenate([p.ub, p.upper[finite]])
-        lower = np.concatenate([p.lb, p.lower[finite]])
-        np.clip(upper, -1e30, 1e30, out=upper)  # DAQP takes ±1e30 as "no bound"
-        np.clip(lower, -1e30, 1e30, out=lower)
+        A, lower, upper = tick.rows
+        # scaled_qp(tick), the rows that can bind this tick, clipped to DAQP's ±1e30 "no bound"
+        P, q, rows, upper, lower, d = kernels.scaled_rows(
+            tick.P, tick.q, A, lower, upper, tick.lb, tick.ub, tick.alpha
+        )
         start = time.perf_counter()
         try:
-            x, _, flag, _ = _daqp.solve(p.P, p.q, rows, upper, lower, **self.settings)
+            x, _, flag, _ = _daqp.solve(P, q, rows, upper, lower, **self.settings)
         except Exception as exc:  # never let a backend error reach the control loop
             return _finish(tick, None, time.perf_counter() - start, f"daqp raised {exc!r}")
         elapsed = time.perf_counter() - start
         if flag < 1:
             return _finish(tick, None, elapsed, f"daqp exit flag {flag}")
-        return _finish(tick, np.asarray(x, dtype=float) / p.d, elapsed, "")
+        return _finish(tick, np.asarray(x, dtype=float) / d, elapsed, "")
 
 
 # ---------------------------------------------------------------------------- the registry

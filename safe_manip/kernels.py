@@ -1,0 +1,300 @@
+"""Compiled kernels of the control tick (numba): the tick QP's default parts fused, its
+answer checks, and the arm's damped least squares.
+
+A tick of the default controller builds the same QP every time from the same parts — the pose
+task and the elastic energy (the objective), the planning limit, the trust region and the joint
+limits (the rows) — then verifies the solver's answer against it. In Python that is ~200 calls
+on 6-vectors and 6 × 6 matrices, ~1 µs each whatever their size; here each stage is one
+compiled call:
+
+- :func:`assemble` — everything :func:`~safe_manip.planning.qp.build_qp` computes from the
+  default parts (``P``, ``q``, the stacked rows, the box, the limit's linearisation);
+- :func:`scaled_rows` — the variable scaling y = D x and the rows that can bind, as DAQP takes
+  them (:class:`~safe_manip.planning.solvers.DaqpWorkspace`);
+- :func:`verify` — the answer checks of :mod:`~safe_manip.planning.solvers` (violation, the
+  slack standing still needs, the largest feasible scale :meth:`TickQP.safe_scale`);
+- :func:`damped_inverse`, :func:`joint_room` — the arm's damped least squares and its uniform
+  scaling into the joint limits (:meth:`~safe_manip.arm.Arm.twist_to_qdot`).
+
+The readable parts (:mod:`safe_manip.planning.parts`) stay the reference, and the only path
+for user-defined parts (``PlanningConfig.compiled = False`` selects them for the default parts
+too); ``tests/test_kernels.py`` checks each kernel against the Python it replaces. numba was
+chosen over a C++ extension because it installs from wheels (the project stays pure Python,
+the README's two install commands work on a machine with only Python) and compiles the same
+numpy code the reference reads like; kernels are cached on disk (``cache=True``), so only the
+first process pays the compilation (a few seconds).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["PARAMS", "assemble", "damped_inverse", "joint_room", "scaled_rows", "verify"]
+
+#: Order of the scalar settings in the ``params`` array :func:`assemble` takes.
+PARAMS = (
+    "dt",
+    "max_linear_speed",
+    "max_angular_speed",
+    "speed_scale",
+    "kappa",
+    "regularization",
+    "task_gain",
+    "slack_weight",
+    "wrench_limit",
+    "metric_length",
+    "w_max",
+    "gamma",
+    "trust",
+    "row_margin",
+)
+
+_N_TWIST = 6
+_N_VARS = 7
+
+
+@njit(cache=True)
+def assemble(
+    pose_error: np.ndarray,
+    wrench: np.ndarray,
+    stiffness: np.ndarray,
+    stiffness_psd: np.ndarray,
+    alpha: float,
+    twist_limit: np.ndarray,
+    excitation: np.ndarray,
+    params: np.ndarray,
+    velocity_map: np.ndarray,
+    q: np.ndarray,
+    q_lower: np.ndarray,
+    q_upper: np.ndarray,
+    v_max: np.ndarray,
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float
+]:
+    """The default tick QP: (P, q, A, lower, upper, lb, ub, limit value).
+
+    Rows in order: the wrench limit (1), the trust region (6), the joint limits (n, none when
+    ``velocity_map`` has no rows). ``params`` holds :data:`PARAMS`; ``metric_length`` is the
+    planning limit's L (α̂ for the paper's metric). Same formulas, same order of operations as
+    the parts (:mod:`safe_manip.planning.parts`, :func:`~safe_manip.planning.qp.build_qp`).
+    """
+    dt = params[0]
+    speed_scale = params[3]
+    kappa = params[4]
+    reg = params[5]
+    # The box: speed bounds within the budget, shrunk around the excitation below full speed.
+    bound = np.empty(_N_TWIST)
+    for i in range(_N_TWIST):
+        speed = params[1] if i < 3 else params[2]
+        bound[i] = min(speed, twist_limit[i])
+    box = bound.copy()
+    if speed_scale < 1.0:
+        for i in range(_N_TWIST):
+            box[i] = min(bound[i], speed_scale * bound[i] + abs(excitation[i]))
+
+    # Objective: the pose task 2W², −2W²e and κ × the elastic energy κK_s, −κw_e.
+    hessian = kappa * stiffness_psd
+    gradient = np.empty(_N_TWIST)
+    for i in range(_N_TWIST):
+        w2 = 1.0 if i < 3 else alpha * alpha
+        hessian[i, i] = 2.0 * w2 + hessian[i, i]
+        gradient[i] = -2.0 * w2 * pose_error[i] + (-kappa * wrench[i])
+        hessian[i, i] += reg
+    H = 0.5 * (hessian + hessian.T)
+    P = np.zeros((_N_VARS, _N_VARS))
+    P[:_N_TWIST, :_N_TWIST] = H
+    P[_N_TWIST, _N_TWIST] = reg
+    step = min(1.0, params[6] * dt)
+    nominal = -(step / dt) * np.linalg.solve(H, gradient)
+    scale = 1.0
+    for i in range(_N_TWIST):
+        room = min(max(bound[i] - abs(excitation[i]), 0.0), speed_scale * bound[i])
+        room *= 1.0 - 1e-3
+        if abs(nominal[i]) > 0.0:
+            scale = min(scale, room / abs(nominal[i]))
+    target = min(1.0, scale) * nominal + excitation
+    q_cost = np.empty(_N_VARS)
+    q_cost[:_N_TWIST] = -(H @ target)
+    q_cost[_N_TWIST] = params[7]
+
+    # The planning limit's tangent plane at w_e, in its metric.
+    length = params[9]
+    weighted = np.empty(_N_TWIST)
+    inv_length = 1.0 / length
+    for i in range(_N_TWIST):
+        weighted[i] = wrench[i] if i < 3 else wrench[i] * inv_length
+    norm = np.sqrt(np.sum(weighted * weighted))
+    normal = weighted / max(norm, 1e-9 * params[10])
+    limit_value = params[8] - norm
+    n = velocity_map.shape[0]
+    m = 1 + _N_TWIST + n
+    A = np.zeros((m, _N_VARS))
+    lower = np.empty(m)
+    upper = np.empty(m)
+    rate = np.empty((_N_TWIST, _N_TWIST))  # Γ₆ K̂ dt
+    for i in range(_N_TWIST):
+        g_i = 1.0 if i < 3 else inv_length
+        for j in range(_N_TWIST):
+            rate[i, j] = g_i * stiffness[i, j] * dt
+    A[1 : 1 + _N_TWIST, :_N_TWIST] = rate
+    A[0, :_N_TWIST] = -(normal @ rate)
+    A[0, _N_TWIST] = -1.0
+    lower[0] = -np.inf
+    upper[0] = params[11] * limit_value
+    lower[1 : 1 + _N_TWIST] = -params[12]
+    upper[1 : 1 + _N_TWIST] = params[12]
+
+    # Joint position and speed limits through q̇ = M ξ, where they can bind.
+    margin = params[13]
+    for i in range(n):
+        r = 1 + _N_TWIST + i
+        hi = min(v_max[i], max((q_upper[i] - q[i]) / dt, 0.0)) - margin
+        lo = max(-v_max[i], min((q_lower[i] - q[i]) / dt, 0.0)) + margin
+        hi = max(hi, 0.0)
+        lo = min(lo, 0.0)
+        reach = 0.0
+        for j in range(_N_TWIST):
+            A[r, j] = velocity_map[i, j]
+            reach += abs(velocity_map[i, j]) * box[j]
+        if reach < hi and -reach > lo:
+            hi, lo = np.inf, -np.inf
+        lower[r] = lo
+        upper[r] = hi
+
+    lb = np.empty(_N_VARS)
+    ub = np.empty(_N_VARS)
+    lb[:_N_TWIST] = -box
+    ub[:_N_TWIST] = box
+    lb[_N_TWIST] = 0.0
+    ub[_N_TWIST] = np.inf
+    return P, q_cost, A, lower, upper, lb, ub, limit_value
+
+
+@njit(cache=True)
+def scaled_rows(
+    P: np.ndarray,
+    q: np.ndarray,
+    A: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    alpha: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The QP in y = D x, D = diag(1, 1, 1, α, α, α, 1), as DAQP takes it.
+
+    Returns (P_y, q_y, rows, upper, lower, d): the rows that can bind this tick (a finite bound
+    on at least one side), and the bounds of the box then of those rows, clipped to ±1e30 (DAQP's
+    "no bound").
+    """
+    d = np.ones(_N_VARS)
+    d[3:_N_TWIST] = alpha
+    inv = 1.0 / d
+    P_y = P * np.outer(inv, inv)
+    q_y = q * inv
+    keep = np.isfinite(lower) | np.isfinite(upper)
+    rows = np.ascontiguousarray((A * inv)[keep])
+    n_box = lb.shape[0]
+    n_all = n_box + rows.shape[0]
+    up = np.empty(n_all)
+    low = np.empty(n_all)
+    up[:n_box] = ub * d
+    low[:n_box] = lb * d
+    up[n_box:] = upper[keep]
+    low[n_box:] = lower[keep]
+    return P_y, q_y, rows, np.clip(up, -1e30, 1e30), np.clip(low, -1e30, 1e30), d
+
+
+@njit(cache=True)
+def verify(
+    A: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    limit_row: np.ndarray,
+    gamma: float,
+    limit_value: float,
+    x: np.ndarray,
+    tol: float,
+) -> tuple[float, float, float, float]:
+    """The checks of a finite solver answer x (7,): (violation, a·ξ, still, scale).
+
+    violation: the largest violation of the rows and the box (0 if feasible); a·ξ: the
+    wrench-limit row's value at ξ = x[:6]; still: the slack ξ = 0 needs, max(0, −γ h(w_e));
+    scale: the largest t in [0, 1] with t·ξ feasible without more slack than that
+    (:meth:`TickQP.safe_scale`, tolerance ``tol``).
+    """
+    twist = x[:_N_TWIST]
+    values = A @ x
+    violation = 0.0
+    for i in range(values.shape[0]):
+        violation = max(violation, values[i] - upper[i], lower[i] - values[i])
+    for i in range(_N_VARS):
+        violation = max(violation, lb[i] - x[i])
+    for i in range(_N_TWIST):
+        violation = max(violation, x[i] - ub[i])
+    still = max(0.0, 0.0 - gamma * limit_value)
+    t = 1.0
+    for i in range(_N_TWIST):
+        if twist[i] > ub[i] + tol:
+            t = min(t, ub[i] / twist[i])
+        elif twist[i] < lb[i] - tol:
+            t = min(t, lb[i] / twist[i])
+    demand = A[:, :_N_TWIST] @ twist  # row values of ξ, the slack apart
+    for i in range(demand.shape[0]):
+        base = A[i, _N_TWIST] * still
+        if demand[i] + base > upper[i] + tol:
+            t = min(t, max(upper[i] - base, 0.0) / demand[i])
+        elif demand[i] + base < lower[i] - tol:
+            t = min(t, min(lower[i] - base, 0.0) / demand[i])
+    return violation, float(limit_row @ twist), still, max(0.0, t)
+
+
+# ---------------------------------------------------------------------------- the arm
+
+
+@njit(cache=True)
+def damped_inverse(J_s: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
+    """(n, 6) J_sᵀ (J_s J_sᵀ + λ² I)⁻¹ with the variable damping of
+    :meth:`~safe_manip.arm.Arm.twist_to_qdot` (J_s⁻¹ when λ = 0 and n = 6)."""
+    sigma_min = np.linalg.svd(J_s)[1][-1]
+    if sigma_min >= threshold:
+        if J_s.shape[1] == 6:
+            return np.linalg.inv(J_s)
+        lam2 = 0.0
+    else:
+        lam2 = (1.0 - (sigma_min / threshold) ** 2) * max_damping**2
+    return J_s.T @ np.linalg.inv(J_s @ J_s.T + lam2 * np.eye(6))
+
+
+@njit(cache=True)
+def joint_room(
+    q: np.ndarray,
+    direction: np.ndarray,
+    wanted: float,
+    dt: float,
+    base: np.ndarray,
+    q_lower: np.ndarray,
+    q_upper: np.ndarray,
+    v_max: np.ndarray,
+    margin: float,
+) -> float:
+    """Largest s in [0, wanted] with base + s·direction within the speed limits and, if
+    dt > 0, the position limits (less ``margin``) after dt (:meth:`Arm.twist_to_qdot`)."""
+    scale = wanted
+    for i in range(q.shape[0]):
+        d_i = direction[i]
+        if d_i == 0.0:  # joints that do not move never limit the scale
+            continue
+        b_i = base[i]
+        room = (v_max[i] - b_i) if d_i > 0.0 else (v_max[i] + b_i)
+        if dt > 0.0:
+            if d_i > 0.0:
+                position = (q_upper[i] - q[i] - margin) / dt - b_i
+            else:
+                position = (q[i] - q_lower[i] - margin) / dt + b_i
+            room = min(room, position)
+        scale = min(scale, max(room, 0.0) / max(abs(d_i), 1e-300))
+    return scale
