@@ -1,41 +1,70 @@
 """Constraint library (Algorithm 3) and :func:`classify`: which known constraint a K shows.
 
 Every entry of the library is a :class:`LibraryConstraint` with one ``match`` method: given the
-classified invariant eigenscrews of one K (:class:`AxisSet`) it returns a :class:`Match` — the
-kind, the parameters it recovers (axis, a point of it, stiffnesses, lever arm) and a confidence —
-or ``None`` when its detection rule fails. :func:`classify` runs the library and keeps the most
-confident match, or reports ``"unknown"`` with the measured axis classes.
+classified axes of one K (:class:`AxisSet`) it returns a :class:`Match` — the kind, the
+parameters it recovers (axis, a point of it, stiffnesses, lever arm) and a confidence — or
+``None`` when its detection rule fails. :func:`classify` runs the library **in order** and
+reports the first entry whose rule holds (Algorithm 3 is a sequence of rules), or ``"unknown"``
+with the measured axis classes; the other entries whose rules also held are ``alternatives``.
 
-The rules are the paper's (Algorithm 3) restated on frame-invariant axes
-(:func:`~safe_manip.eigenscrew.invariant_eigenscrews`): K about its centre of stiffness,
-rotations weighted by a length L, each axis classified by Table II
-(:func:`~safe_manip.eigenscrew.classify_axes`). In those terms every constraint is a pattern of
-*rigid* axes (the directions it holds) and *compliant* ones (spring or free):
+Two readings of K, both frame-invariant (the same about every point of the grasped body, in any
+axes, in any length unit):
+
+- **Table II** on the invariant eigenscrews (:func:`~safe_manip.eigenscrew.invariant_eigenscrews`:
+  K about its centre of stiffness, rotations weighted by a length L, each axis classified by
+  :func:`~safe_manip.eigenscrew.classify_axes`). Patterns that fix all six axes read it: which
+  axes are *rigid* (the directions the constraint holds) and which compliant.
+- **Algorithm 3** on the translational and rotational axes (:class:`BlockAxes`: T = eig of the
+  translational block, R = eig of the rotational Schur complement — on the paper's data these
+  are its printed eigenvalues and axes). Its rules compare the three translations among
+  themselves and the three rotations among themselves, so they need no length, and its
+  "≫", "≪", "≈", "⊥" are the documented ratios of
+  :class:`~safe_manip.eigenscrew.AxisThresholds` (``share``, ``cluster``, ``max_cos``):
+
+  - ``max ≫ avg``: the axis carries at least half of the total stiffness (k_max >= k₁ + k₂);
+  - ``min ≪ avg``: the axis takes at least half of the total compliance (1/k_min >= 1/k₁ + 1/k₂);
+  - ``≈``: the pair is at least twice as close (in log) to each other as to the third;
+  - ``⊥``: within 30° of perpendicular.
+
+The library, in the order its rules run:
 
 ========================  ==============================================================
-kind                      rigid axes (all other axes compliant)
+kind                      rule
 ========================  ==============================================================
-``rigid``                 all six
-``free``                  none, and every axis free
-``linear_spring``         one translation (the spring's line); the two other translations
-                          similar (Algorithm 3: max(T) ≫ avg(T), ``|e₁| ≈ |e₂|``)
-``membrane``              two similar translations (in the sheet); the normal one compliant
-                          (Algorithm 3: min(T) ≪ avg(T), ``|e₁| ≈ |e₂|``), rotations compliant
-``ball``                  three translations through one point
-``planar``                one translation (the normal) and two rotations about axes ⊥ to it
-``prismatic``             five; the compliant one a translation (the guide)
-``flexible_hinge``        five; the compliant one a rotation about a line (the hinge line)
+``rigid``                 Table II: all six axes rigid
+``free``                  Table II: every axis free
+``prismatic``             Table II: five rigid; the compliant one a translation (the guide)
+``planar``                Table II: the normal translation and two tilts rigid
+``flexible_hinge``        Table II: five rigid, the compliant one a rotation about a line;
+                          *or* Algorithm 3: min(R) ≪ avg(R) with the other rotations held,
+                          min(T) ≪ avg(T) with the two others ≈, the compliant rotation ⊥
+                          the compliant translation; lever arm r_min <= r_l <= r_max
+``linear_spring``         Algorithm 3: max(T) ≫ avg(T), the two others ≈
+``membrane``              Algorithm 3: min(T) ≪ avg(T), the two others ≈
+``ball``                  Table II: three rigid translations through one point
 ========================  ==============================================================
 
-The paper's hinge rule — a compliant rotation and a compliant translation ⊥ to it, with a lever
-arm r_min < r_l < r_max — is how one compliant rotation about a line away from the gripper looks
-at the gripper. About the centre of stiffness it is that rotation itself, whose line is the
-hinge line and whose distance from K's reference point is the lever arm; the lever arm is a
-recovered parameter and, optionally, a condition (:class:`FlexibleHingeConstraint`).
+Why this order. The six-axis patterns come first: a planar contact's translations
+(one stiff, two soft) or a prismatic guide's (two stiff, one soft) would pass the line spring's
+or the membrane's translational rule, but they hold rotations that those constraints leave
+free. The hinge comes before the membrane because a measured hinge's translations *are* a
+membrane's (the paper's: 1671 ≈ 1142 ≫ 200.3 N/m); only its rotations tell it apart. The line
+spring's and the membrane's rules exclude each other. A ball (three rigid translations) comes
+last: the paper's line spring has three translations within a factor 2.5 (1617, 789, 650 N/m),
+which Table II may call rigid, and Algorithm 3's rule is the finer one.
 
-``classify`` costs one 6 × 6 and two 3 × 3 symmetric eigendecompositions plus Python
-bookkeeping, about 0.2 ms on a loaded 2-core machine (no allocation grows with the stream), so an
-atlas can run it on a stream of estimates, decimated if the control tick needs the time.
+**Indefinite or asymmetric K.** Only the symmetric part is read (the antisymmetric part is a
+preload's geometric term or estimation noise; ``Eigenscrews.asymmetry`` reports its share).
+Measured K are often indefinite (the paper's hinge and membrane: −1.78 and −3.27 N·m/rad), which
+makes the generalized (Patterson–Lipkin) eigenscrews complex and a literal "min(R) < avg(R)"
+meaningless (the hinge's avg(R) = −0.075). Algorithm 3's rules compare magnitudes |λ|, as the
+paper writes ``|ᵗe₁| ≈ |ᵗe₂|``: a negative eigenvalue is an axis along which the wrench changes by
+|λ| per unit motion, so it is not a compliant direction. Pitches are not relied on for the
+measured form: the paper's printed pitches do not follow from its printed eigenvectors.
+
+``classify`` costs one 6 × 6 and a few 3 × 3 symmetric eigendecompositions plus Python
+bookkeeping, well under a millisecond (no allocation grows with the stream), so an atlas can run
+it on a stream of estimates, decimated if the control tick needs the time.
 """
 
 from __future__ import annotations
@@ -59,12 +88,14 @@ from .eigenscrew import (
     stiffness_ratios,
 )
 from .exceptions import InvalidArgumentError
+from .spatial import shift_stiffness
 
 __all__ = [
     "CONSTRAINT_KINDS",
     "DEFAULT_LIBRARY",
     "AxisSet",
     "BallConstraint",
+    "BlockAxes",
     "ConstraintEstimate",
     "FlexibleHingeConstraint",
     "FreeConstraint",
@@ -99,6 +130,96 @@ _DEFAULT_THRESHOLDS = AxisThresholds()
 # --------------------------------------------------------------------------------------------
 
 
+class BlockAxes(NamedTuple):
+    """Algorithm 3's reading of K: three translational and three rotational axes.
+
+    The paper reads its eigenscrews as translational (h ≈ 0, the set T) and rotational (the set
+    R) axes (Eqs. 16–25). Its printed eigenvectors are nearly pure, and so are these, which are
+    frame-invariant and need no length:
+
+    - **T**: eig of the translational block A (rotations held), in N/m. A is the same about
+      every point of the body.
+    - **R**: eig of the Schur complement S = D − Bᵀ A⁺ B (translations free to relax), in
+      N·m/rad: the rotation a pure couple causes, which is the same about every point. With the
+      wrench given, S is taken about the centre of stiffness with the preload term, so it is
+      exact under a move of the reference point.
+
+    On the paper's rebuilt K these are the printed eigenvalues to 0.7 % (S: −1.784, 0.344,
+    1.211 for the hinge against the printed −1.779, 0.344, 1.211) and the printed directions
+    (the hinge's compliant rotation (0.656, 0.008, 0.755), the xz diagonal).
+
+    Indefinite or asymmetric K: only the symmetric part is read (as everywhere in
+    :mod:`~safe_manip.eigenscrew`); the rules compare *magnitudes* |λ| — Algorithm 3 writes
+    ``|ᵗe₁| ≈ |ᵗe₂|`` — so a negative eigenvalue (a destabilising preload, or estimation error)
+    counts as an axis whose wrench changes by |λ| per unit motion: it is not a free direction.
+    This is what makes the paper's hinge a hinge: its most compliant rotation is the printed
+    0.344 N·m/rad, not the −1.78.
+
+    Attributes:
+        t_values: (3,) eigenvalues of A [N per K's length unit], ascending.
+        t_directions: (3, 3) unit force directions, one per row.
+        t_points: (3, 3) the point of each force line nearest K's reference point: the line of
+            the wrench a pure translation along the axis causes (K's length unit).
+        r_values: (3,) eigenvalues of S [N·unit/rad], ascending.
+        r_directions: (3, 3) unit rotation axes, one per row.
+        r_points: (3, 3) the point of each rotation line nearest K's reference point: the axis
+            of the twist [−A⁺ B u; u] (the rotation with translations relaxed).
+        r_pitches: (3,) twist pitch of each rotation [K's length unit].
+    """
+
+    t_values: np.ndarray
+    t_directions: np.ndarray
+    t_points: np.ndarray
+    r_values: np.ndarray
+    r_directions: np.ndarray
+    r_points: np.ndarray
+    r_pitches: np.ndarray
+
+    @classmethod
+    def from_stiffness(cls, K_centre: np.ndarray, centre: np.ndarray) -> BlockAxes:
+        """Read K about its centre of stiffness (``K_centre``, symmetric) at ``centre``."""
+        A = K_centre[:3, :3]
+        B = K_centre[:3, 3:]
+        D = K_centre[3:, 3:]
+        tv, tu = np.linalg.eigh(A)
+        a_top = max(float(np.max(np.abs(tv))), 1e-300)
+        keep = np.abs(tv) > 1e-9 * a_top
+        inv = np.zeros(3)
+        inv[keep] = 1.0 / tv[keep]
+        A_pinv = (tu * inv) @ tu.T
+        S = D - B.T @ A_pinv @ B
+        rv, ru = np.linalg.eigh(0.5 * (S + S.T))
+        t_dirs = np.array([_oriented(u) for u in tu.T])
+        t_points = []
+        for value, d in zip(tv.tolist(), t_dirs, strict=True):
+            m = B.T @ d  # moment of the wrench [λ d; Bᵀ d] a pure translation d causes
+            p = np.cross(d, m) / value if abs(value) > 1e-9 * a_top else np.zeros(3)
+            t_points.append(centre + p)
+        r_dirs = np.array([_oriented(u) for u in ru.T])
+        r_points, r_pitches = [], []
+        for u in r_dirs:
+            delta = -A_pinv @ (B @ u)  # translations relax: A δ + B u = 0
+            r_points.append(centre + np.cross(u, delta))
+            r_pitches.append(float(u @ delta))
+        arrays = (
+            tv,
+            t_dirs,
+            _feet(t_dirs, np.array(t_points)),
+            rv,
+            r_dirs,
+            _feet(r_dirs, np.array(r_points)),
+            np.array(r_pitches),
+        )
+        for arr in arrays:
+            arr.setflags(write=False)
+        return cls(*arrays)
+
+
+def _feet(directions: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Each line's point nearest the reference point (rows)."""
+    return points - np.einsum("ij,ij->i", points, directions)[:, None] * directions
+
+
 @dataclass(frozen=True, eq=False)
 class AxisSet:
     """The classified invariant eigenscrews of one K: what every library entry reads.
@@ -108,6 +229,7 @@ class AxisSet:
         classes: Table II class of each axis.
         ratios: (6,) stiffness ratios r = λ / k_ref.
         thresholds: the thresholds the classes came from.
+        blocks: Algorithm 3's reading (translational and rotational axes), if computed.
         rigid: indices of the rigid axes.
         compliant: indices of the spring and free axes.
     """
@@ -116,6 +238,7 @@ class AxisSet:
     classes: tuple[AxisClass, ...]
     ratios: np.ndarray
     thresholds: AxisThresholds
+    blocks: BlockAxes | None = None
     rigid: tuple[int, ...] = field(init=False)
     compliant: tuple[int, ...] = field(init=False)
 
@@ -127,11 +250,16 @@ class AxisSet:
         )
 
     @classmethod
-    def from_screws(cls, screws: Eigenscrews, thresholds: AxisThresholds) -> AxisSet:
+    def from_screws(
+        cls,
+        screws: Eigenscrews,
+        thresholds: AxisThresholds,
+        blocks: BlockAxes | None = None,
+    ) -> AxisSet:
         """Classify ``screws`` (from :func:`invariant_eigenscrews`) with ``thresholds``."""
         ratios = stiffness_ratios(screws, thresholds)
         ratios.setflags(write=False)
-        return cls(screws, classify_axes(screws, thresholds), ratios, thresholds)
+        return cls(screws, classify_axes(screws, thresholds), ratios, thresholds, blocks)
 
     def motions(self, indices: Sequence[int]) -> list[str]:
         """Motion class of each listed axis."""
@@ -334,79 +462,122 @@ class FreeConstraint(LibraryConstraint):
         return self._match(confidence, max_stiffness=axes.si_stiffness(max(top, 0.0), True))
 
 
-class LinearSpringConstraint(LibraryConstraint):
-    """A spring along one line: one rigid translation, everything else compliant.
+def _shares(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Magnitudes |k| (3,) and each axis' share of the total stiffness and compliance."""
+    mags = np.abs(np.asarray(values, dtype=float))
+    total = float(mags.sum())
+    stiff = mags / total if total > 0.0 else np.full(3, 1.0 / 3.0)
+    if np.any(mags <= 1e-300):  # a vanishing axis takes all the compliance
+        compliant = (mags <= 1e-300).astype(float)
+        compliant /= compliant.sum()
+    else:
+        inv = 1.0 / mags
+        compliant = inv / float(inv.sum())
+    return mags, stiff, compliant
 
-    Algorithm 3: max(T) ≫ avg(T) and the two other translations similar. Recovers the line
-    (axis and its point nearest the reference), the stiffness along it and across it.
+
+def _cluster(a: float, b: float, odd: float, th: AxisThresholds) -> bool:
+    """Algorithm 3's "≈": a and b are closer (in log) to each other than ``cluster`` × their
+    gap to ``odd`` (see :class:`~safe_manip.eigenscrew.AxisThresholds`)."""
+    tiny = 1e-300
+    la, lb, lo = (math.log(max(x, tiny)) for x in (a, b, odd))
+    return abs(la - lb) <= th.cluster * min(abs(la - lo), abs(lb - lo))
+
+
+def _dominant(values: np.ndarray, th: AxisThresholds) -> tuple[int, int, int] | None:
+    """``max ≫ avg`` with the two others ``≈``: (stiff, pair, pair) indices, or ``None``."""
+    mags, stiff, _ = _shares(values)
+    lo, mid, hi = (int(i) for i in np.argsort(mags))
+    if stiff[hi] < th.share or not _cluster(mags[lo], mags[mid], mags[hi], th):
+        return None
+    return hi, mid, lo
+
+
+def _weak(values: np.ndarray, th: AxisThresholds, pair: bool = True) -> tuple[int, int, int] | None:
+    """``min ≪ avg`` (the two others ``≈`` if ``pair``): (soft, next, stiffest), or ``None``."""
+    mags, _, compliant = _shares(values)
+    lo, mid, hi = (int(i) for i in np.argsort(mags))
+    if compliant[lo] < th.share:
+        return None
+    if pair and not _cluster(mags[mid], mags[hi], mags[lo], th):
+        return None
+    return lo, mid, hi
+
+
+def _gap_score(stiff: float, soft: float, th: AxisThresholds) -> float:
+    """How clearly ``stiff`` stands above ``soft``: 1 at a decade (``contrast``)."""
+    return _log_score(abs(stiff) / max(abs(soft), 1e-300), th.contrast)
+
+
+class LinearSpringConstraint(LibraryConstraint):
+    """A spring along one line (Algorithm 3): ``max(T) ≫ avg(T)``, the two others ``≈``.
+
+    Read on the translational axes T (:class:`BlockAxes`), so it needs no length: the stiff
+    axis carries at least ``share`` of the translational stiffness and the two others are a
+    cluster (:class:`~safe_manip.eigenscrew.AxisThresholds`). Recovers the spring's line (the
+    line of the force a translation along it causes), its stiffness and the mean stiffness
+    across it. Confidence: the stiff axis against the stiffer transverse one, 1 at a decade.
     """
 
     kind = "linear_spring"
 
     def match(self, axes: AxisSet) -> Match | None:
-        if len(axes.rigid) != 1 or axes.motions(axes.rigid) != ["translation"]:
+        b = axes.blocks
+        if b is None:
             return None
-        i = axes.rigid[0]
-        confidence = min(axes.contrast(), axes.purity(i))
-        across = axes.of_motion(axes.compliant, "translation")
-        if len(across) >= 2:
-            a, b = sorted(across, key=lambda j: -axes.ratios[j])[:2]
-            confidence = min(confidence, axes.similarity(a, b))
+        found = _dominant(b.t_values, axes.thresholds)
+        if found is None:
+            return None
+        hi, mid, lo = found
+        confidence = _gap_score(b.t_values[hi], b.t_values[mid], axes.thresholds)
         if confidence <= 0.0:
             return None
-        line = axes.screws.lines[i]
-        # Across the line from K's translational block, not from the compliant axes: when the
-        # transverse stiffness is close to a rotational one (line spring: 80 N/m against
-        # 0.19 N·m/rad / L²), an estimate's eigenvectors mix the two into "screw" axes.
-        plane = np.eye(3) - np.outer(line.direction, line.direction)
-        across_k = axes.si_stiffness(0.5 * float(np.trace(plane @ axes.translational_block)), True)
+        point = np.array(b.t_points[hi])
         return self._match(
             confidence,
-            _oriented(line.direction),
-            np.array(line.point),
-            stiffness=axes.stiffness_along(i),
-            transverse_stiffness=across_k,
-            lever_arm=axes.length_in_metres(float(np.linalg.norm(line.point))),
+            np.array(b.t_directions[hi]),
+            point,
+            stiffness=axes.si_stiffness(float(b.t_values[hi]), True),
+            transverse_stiffness=axes.si_stiffness(
+                0.5 * float(b.t_values[mid] + b.t_values[lo]), True
+            ),
+            lever_arm=axes.length_in_metres(float(np.linalg.norm(point))),
         )
 
 
 class MembraneConstraint(LibraryConstraint):
-    """A sheet touched at one point: two similar rigid in-plane translations, the rest compliant.
+    """A sheet touched at one point (Algorithm 3): ``min(T) ≪ avg(T)``, the two others ``≈``.
 
-    Algorithm 3: min(T) ≪ avg(T) and the two others similar. Recovers the normal (⊥ to both
-    rigid force lines), the contact point (where those lines meet) and the normal and in-plane
-    stiffnesses. ``point`` is the contact point.
+    Read on the translational axes T (:class:`BlockAxes`): the soft axis (the sheet's normal)
+    takes at least ``share`` of the translational compliance and the two in-plane ones are a
+    cluster. Recovers the normal, the contact point (where the two in-plane force lines meet)
+    and the normal and in-plane stiffnesses. ``point`` is the contact point. Confidence: the
+    softer in-plane axis against the normal, 1 at a decade.
     """
 
     kind = "membrane"
 
     def match(self, axes: AxisSet) -> Match | None:
-        if len(axes.rigid) != 2 or axes.motions(axes.rigid) != ["translation"] * 2:
+        b = axes.blocks
+        if b is None:
             return None
-        i, j = axes.rigid
-        lines = axes.screws.lines
-        d1, d2 = lines[i].direction, lines[j].direction
-        normal = np.array(
-            [
-                d1[1] * d2[2] - d1[2] * d2[1],
-                d1[2] * d2[0] - d1[0] * d2[2],
-                d1[0] * d2[1] - d1[1] * d2[0],
-            ]
-        )
-        if np.linalg.norm(normal) < 0.5:  # in-plane directions must span the plane
+        found = _weak(b.t_values, axes.thresholds)
+        if found is None:
             return None
-        normal = _oriented(normal)
-        confidence = min(axes.contrast(), axes.purity(i), axes.purity(j), axes.similarity(i, j))
+        lo, mid, hi = found
+        confidence = _gap_score(b.t_values[mid], b.t_values[lo], axes.thresholds)
         if confidence <= 0.0:
             return None
-        A = _translational_block(axes)
-        contact = _closest_point([lines[i], lines[j]])
+        lines = [Line(b.t_directions[i], b.t_points[i]) for i in (mid, hi)]
+        contact = _closest_point(lines)
         return self._match(
             confidence,
-            normal,
+            np.array(b.t_directions[lo]),
             contact,
-            normal_stiffness=axes.si_stiffness(float(normal @ A @ normal), True),
-            in_plane_stiffness=0.5 * (axes.stiffness_along(i) + axes.stiffness_along(j)),
+            normal_stiffness=axes.si_stiffness(float(b.t_values[lo]), True),
+            in_plane_stiffness=axes.si_stiffness(
+                0.5 * float(b.t_values[mid] + b.t_values[hi]), True
+            ),
             lever_arm=axes.length_in_metres(float(np.linalg.norm(contact))),
         )
 
@@ -492,13 +663,28 @@ class PrismaticConstraint(LibraryConstraint):
 
 
 class FlexibleHingeConstraint(LibraryConstraint):
-    """A flexible hinge: five rigid axes, the compliant one a rotation about the hinge line.
+    """A flexible hinge: a compliant rotation about a line, everything else held.
 
-    Algorithm 3 (see the module docstring for how its rule reads about the centre of stiffness).
+    Two readings of one constraint, tried in this order:
+
+    1. **About the centre of stiffness** (Table II): five rigid axes, the compliant one a
+       rotation about a line (the hinge line). This is how a hinge whose translations are
+       stiff (a flexure modelled as a bushing) looks: its compliant translation at the gripper
+       (the paper's 200 N/m) appears only when the rotation is free, so it is the rotation
+       about the hinge line itself that shows, and its distance from K's reference point is
+       the lever arm.
+    2. **Algorithm 3** on :class:`BlockAxes` (the measured form, the paper's Eqs. 20–22):
+       ``min(R) ≪ avg(R)`` (the compliant rotation takes at least ``share`` of the rotational
+       compliance) while the other rotations are held (the stiffest |R| at least a decade above
+       Table II's free row, ``contrast · γ_c · k_ref · L²``: a membrane's rotations about its
+       contact point are free, and their estimates are noise); ``min(T) ≪ avg(T)`` with the two
+       stiff translations ``≈``; and the compliant rotation ``⊥`` the compliant translation.
+
     Recovers the hinge line (axis, and ``point``: its point nearest K's reference point), the
-    lever arm ``r_l = |point|`` [m], the bending stiffness [N·m/rad] and the translational stiffness
-    that bending shows at the reference point, k / r_l² [N/m] (the paper's "compliant translational
-    axis", Eq. 21: 200 N/m).
+    lever arm ``r_l = |point|`` [m], the bending stiffness [N·m/rad] and the translational
+    stiffness that bending shows at the reference point, k / r_l² [N/m] (the paper's "compliant
+    translational axis", Eq. 21: 200 N/m); reading 2 also reports the compliant translational
+    stiffness it measured (``translational_stiffness``).
 
     Args:
         min_lever: smallest accepted lever arm r_min [m] (default 0: a hinge through the gripper
@@ -518,8 +704,11 @@ class FlexibleHingeConstraint(LibraryConstraint):
         self.max_lever = float(max_lever)
 
     def match(self, axes: AxisSet) -> Match | None:
-        if len(axes.rigid) != 5 or axes.motions(axes.compliant) != ["rotation"]:
-            return None
+        if len(axes.rigid) == 5 and axes.motions(axes.compliant) == ["rotation"]:
+            return self._about_centre(axes)
+        return self._measured(axes)
+
+    def _about_centre(self, axes: AxisSet) -> Match | None:
         i = axes.compliant[0]
         line = axes.screws.lines[i]
         lever = axes.length_in_metres(float(np.linalg.norm(line.point)))
@@ -534,26 +723,57 @@ class FlexibleHingeConstraint(LibraryConstraint):
             params["stiffness_at_reference"] = k / (lever * lever)
         return self._match(confidence, _oriented(line.direction), np.array(line.point), **params)
 
+    def _measured(self, axes: AxisSet) -> Match | None:
+        b = axes.blocks
+        th = axes.thresholds
+        if b is None:
+            return None
+        rot = _weak(b.r_values, th, pair=False)
+        trans = _weak(b.t_values, th)
+        if rot is None or trans is None:
+            return None
+        r_lo, r_mid, r_hi = rot
+        t_lo, t_mid, _ = trans
+        k_ref = float(np.max(np.abs(b.t_values)))
+        held = th.contrast * th.gamma_c * k_ref * th.length_scale_in_unit**2
+        if not abs(float(b.r_values[r_hi])) > held:
+            return None
+        if abs(float(b.r_directions[r_lo] @ b.t_directions[t_lo])) > th.max_cos:
+            return None
+        point = np.array(b.r_points[r_lo])
+        lever = axes.length_in_metres(float(np.linalg.norm(point)))
+        if not self.min_lever <= lever <= self.max_lever:
+            return None
+        confidence = min(
+            _gap_score(b.t_values[t_mid], b.t_values[t_lo], th),
+            _gap_score(b.r_values[r_mid], b.r_values[r_lo], th),
+        )
+        if confidence <= 0.0:
+            return None
+        k = axes.si_stiffness(float(b.r_values[r_lo]), False)
+        params = {
+            "bending_stiffness": k,
+            "lever_arm": lever,
+            "translational_stiffness": axes.si_stiffness(float(b.t_values[t_lo]), True),
+        }
+        if lever > 0.0:
+            params["stiffness_at_reference"] = k / (lever * lever)
+        return self._match(confidence, np.array(b.r_directions[r_lo]), point, **params)
+
     def __repr__(self) -> str:
         return f"FlexibleHingeConstraint(min_lever={self.min_lever}, max_lever={self.max_lever})"
 
 
-def _translational_block(axes: AxisSet) -> np.ndarray:
-    """K̃'s translational block, rebuilt from the decomposition (the same about every point)."""
-    s = axes.screws
-    Kt = (s.vectors * s.values) @ s.vectors.T
-    return np.asarray(Kt[:3, :3])
-
-
-#: The library :func:`classify` uses by default, one entry per constraint.
+#: The library :func:`classify` uses by default, one entry per constraint, in the order the
+#: rules run (the first that holds is the answer; see the module docstring for why this order).
 DEFAULT_LIBRARY: tuple[LibraryConstraint, ...] = (
     RigidConstraint(),
     FreeConstraint(),
+    PrismaticConstraint(),
+    PlanarConstraint(),
     FlexibleHingeConstraint(),
     LinearSpringConstraint(),
     MembraneConstraint(),
-    PrismaticConstraint(),
-    PlanarConstraint(),
     BallConstraint(),
 )
 
@@ -574,9 +794,9 @@ class ConstraintEstimate:
         point: (3,) relative to K's reference point, in K's length unit: a point of the axis
             (for a line: the point nearest the reference, so ``|point|`` is the lever arm), the
             membrane's contact point, the ball's centre; ``None`` if the kind has none.
-        confidence: in [0, 1]; 0 for "unknown". The smallest of: the stiffness contrast between
-            held and compliant axes (1 at a decade), the purity of the axes the rule relies on
-            and Algorithm 3's "≈" tests.
+        confidence: in [0, 1]; 0 for "unknown". How clearly the rule holds: the stiffness
+            contrast between held and compliant axes (1 at a decade), and for Table II rules
+            also the purity of the axes the rule relies on.
         axis_classes: Table II class of each invariant eigenscrew (same order as ``screws``).
         parameters: numbers the entry recovered (see each entry).
         screws: the invariant decomposition everything above was read from.
@@ -616,10 +836,12 @@ def classify(
     """Recognise the constraint a stiffness K shows (Algorithm 3).
 
     Decomposes K frame-invariantly (:func:`~safe_manip.eigenscrew.invariant_eigenscrews`),
-    classifies each axis (Table II, :func:`~safe_manip.eigenscrew.classify_axes`), runs every
-    library entry and returns the most confident match (ties: library order), or ``"unknown"``
-    with the axis classes when no rule holds. Kinds and world-frame axes do not change with the
-    reference point of K, its axes, or (with ``thresholds.length_unit``) its length unit.
+    classifies each axis (Table II, :func:`~safe_manip.eigenscrew.classify_axes`), reads its
+    translational and rotational axes (:class:`BlockAxes`), runs every library entry and
+    returns the first in library order whose rule holds (the others are ``alternatives``), or
+    ``"unknown"`` with the axis classes when no rule holds. Kinds and world-frame axes do not
+    change with the reference point of K, its axes, or (with ``thresholds.length_unit``) its
+    length unit.
 
     Args:
         K: stiffness (6, 6), δw = −K δξ, about its reference point (the gripper), e.g. the true
@@ -647,13 +869,17 @@ def classify(
                 f"library[{n}]", f"must be a LibraryConstraint, got {type(entry).__name__}"
             )
     screws = invariant_eigenscrews(K, wrench, length_scale=th.length_scale_in_unit)
-    axes = AxisSet.from_screws(screws, th)
+    K = np.asarray(K, dtype=float)
+    w = None if wrench is None else np.asarray(wrench, dtype=float)
+    K_centre = shift_stiffness(K, -np.asarray(screws.center), w)
+    blocks = BlockAxes.from_stiffness(0.5 * (K_centre + K_centre.T), np.asarray(screws.center))
+    axes = AxisSet.from_screws(screws, th, blocks)
     matches = [m for m in (entry.match(axes) for entry in entries) if m is not None]
     if not matches:
         return ConstraintEstimate(
             "unknown", None, None, 0.0, axes.classes, MappingProxyType({}), screws
         )
-    best = max(matches, key=lambda m: m.confidence)  # first of equals: library order
+    best = matches[0]  # the rules run in library order (Algorithm 3 is a sequence of ifs)
     others = tuple((m.kind, m.confidence) for m in matches if m is not best)
     return ConstraintEstimate(
         best.kind,

@@ -508,18 +508,25 @@ class AxisClass(NamedTuple):
 
 @dataclass(frozen=True)
 class AxisThresholds:
-    """Thresholds of Table II, relative so that they hold from 100 to 5000 N/m and in any unit.
+    """Thresholds of Table II and Algorithm 3, relative so that they hold in any unit.
 
-    Stiffness ratios r = λ / k_ref compare each invariant eigenvalue with the largest
-    translational stiffness k_ref (``Eigenscrews.translational_stiffness``); pitches are compared
-    with the characteristic length L.
+    Two kinds of thresholds. **Table II** (γ_c, γ_r, γ_x, γ_θ) classifies each invariant axis by
+    its stiffness ratio r = λ / k_ref against the largest translational stiffness k_ref
+    (``Eigenscrews.translational_stiffness``) and by its pitch against the characteristic length
+    L; the library patterns that fix all six axes (rigid, prismatic, planar, ball, the hinge
+    about its centre of stiffness) read those classes. **Algorithm 3** ("≫", "≪", "≈", "⊥") compares
+    the three translational stiffnesses among themselves and the three rotational ones among
+    themselves (:class:`~safe_manip.constraints.BlockAxes`), never a translation with a
+    rotation, so it needs no length; the line spring, the membrane and the hinge's measured form
+    are decided by it.
 
     Attributes:
-        gamma_c: r <= γ_c is **free** (negligible next to the stiffest translation).
+        gamma_c: r <= γ_c is **free** (negligible next to the stiffest translation: 1 %).
         gamma_r: r > γ_r is **rigid** (the same order as the stiffest translation); in between
-            a **spring**. 0.4 sits between the softest axis that must count as compliant in the
-            shipped problems (the membrane's normal, 365 / 1100 = 0.33) and the stiffest one that
-            must count as rigid (the flexure's shear, 2000 / 4000 = 0.5).
+            a **spring**. Only the six-axis patterns read it (no Algorithm 3 rule does), so the
+            paper's three constraints do not depend on it; 0.4 keeps a flexure's shear
+            (2000 / 4000 = 0.5) rigid and its bending seen about the hinge line (800 / 4000) a
+            spring.
         gamma_x: a force-dominated axis is a **translation** when its wrench pitch
             ``|f·m| / |f|² <= γ_x L`` (the paper's "translational, h ≈ 0"), else a screw.
         gamma_theta: a moment-dominated axis is a **rotation** when its twist pitch
@@ -531,8 +538,28 @@ class AxisThresholds:
             ``free_stiffness`` and returned points are converted accordingly.
         contrast: stiffness ratio between a constraint's stiff and compliant axes at which the
             confidence of a match saturates at 1 (a decade).
-        similar: Algorithm 3's "≈": two stiffness ratios r₁ <= r₂ are similar when
-            (r₁ + γ_c) / (r₂ + γ_c) >= ``similar`` (so two free axes always are).
+        similar: Table II's "≈" (:meth:`~safe_manip.constraints.AxisSet.similarity`): two
+            stiffness ratios r₁ <= r₂ are similar when (r₁ + γ_c) / (r₂ + γ_c) >= ``similar``.
+        share: Algorithm 3's "≫" and "≪" against the average of three stiffnesses k₁, k₂, k₃.
+            ``max ≫ avg``: the axis carries at least this share of the total stiffness,
+            k_max / Σ k >= share (springs in parallel share a push by stiffness); ``min ≪ avg``:
+            it takes at least this share of the total compliance, (1/k_min) / Σ (1/k) >= share
+            (springs in series share a deflection by compliance). ½ is a majority: the one axis
+            outweighs the two others together, i.e. k_max >= k₁ + k₂ (k_max / avg >= 1.5 — the
+            paper's line spring has 1.59) or 1/k_min >= 1/k₁ + 1/k₂ (the paper's membrane: 1.48×
+            that). An isotropic K gives ⅓ and never passes; the two rules cannot both hold with
+            their "≈" (see ``cluster``).
+        cluster: Algorithm 3's "≈", always said of the two axes that the third is "≪" or "≫"
+            of: the pair is a cluster when its spread is at most this fraction of its gap to
+            the third, ``|log(k₁/k₂)| <= cluster · min |log(kᵢ/k_odd)|``. ½: the pair is at
+            least twice as close to each other (in log) as to the third. The paper's pairs:
+            0.27 (line spring, 789/650 against 1617), 0.17 (membrane), 0.22 (the hinge's stiff
+            translations 1671/1142 against 200 — so the hinge rule must run before the
+            membrane's). A line spring's and a membrane's clusters exclude each other.
+        max_cos: Algorithm 3's "⊥": two axes are perpendicular when ``|cos| <= max_cos``;
+            ½ = within 30° of perpendicular, nearer perpendicular than the 45° that separates
+            "rather ⊥" from "rather ∥" by 15°. The paper's hinge: 82°; its membrane's compliant
+            rotation and compliant translation: 41°.
     """
 
     gamma_c: float = 0.01
@@ -544,6 +571,9 @@ class AxisThresholds:
     length_unit: float = 1.0  # [m per unit]
     contrast: float = 10.0
     similar: float = 0.5
+    share: float = 0.5
+    cluster: float = 0.5
+    max_cos: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("gamma_c", "gamma_r", "gamma_x", "gamma_theta"):
@@ -557,8 +587,10 @@ class AxisThresholds:
         as_positive(self.length_unit, "length_unit")
         if not as_positive(self.contrast, "contrast") > 1.0:
             raise InvalidArgumentError("contrast", f"must be > 1, got {self.contrast}")
-        if not 0.0 < as_positive(self.similar, "similar") < 1.0:
-            raise InvalidArgumentError("similar", f"must be in (0, 1), got {self.similar}")
+        for name in ("similar", "share", "cluster", "max_cos"):
+            value = as_positive(getattr(self, name), name)
+            if not 0.0 < value < 1.0:
+                raise InvalidArgumentError(name, f"must be in (0, 1), got {value}")
 
     @property
     def length_scale_in_unit(self) -> float:

@@ -10,11 +10,13 @@ import pytest
 from conftest import random_pose
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_data import PAPER_KINDS, paper_record, paper_stiffness
 
 from safe_manip.cli import main
 from safe_manip.constraints import (
     CONSTRAINT_KINDS,
     DEFAULT_LIBRARY,
+    BlockAxes,
     ConstraintEstimate,
     FlexibleHingeConstraint,
     LibraryConstraint,
@@ -71,8 +73,9 @@ def test_line_spring_problem():
     assert e.kind == "linear_spring"
     assert axis_angle(e.axis, LINE_SPRING_N) <= MAX_ANGLE
     assert e.parameters["stiffness"] == pytest.approx(1617.0, rel=1e-6)
-    assert e.parameters["transverse_stiffness"] == pytest.approx(80.0, rel=1e-6)
-    assert e.confidence > 0.9
+    # the paper's transverse stiffnesses (Eq. 17: 789.1, 650.4 N/m), averaged
+    assert e.parameters["transverse_stiffness"] == pytest.approx(0.5 * (789.1 + 650.4), rel=1e-6)
+    assert e.confidence == pytest.approx(math.log10(1617.0 / 789.1), abs=1e-6)  # 1617 vs 789
 
 
 def test_flexible_hinge_problem():
@@ -431,3 +434,119 @@ def test_cli_classify_along_the_path(capsys):
     for kind in ("linear_spring", "membrane", "flexible_hinge"):
         assert f": {kind} (" in out
     assert main(["classify", "problems/missing.toml"]) == 2
+
+
+# ------------------------------------------------------------------------------------------
+# The paper's own measured stiffnesses (section VI-B, Eqs. 16–25; tests/data)
+# ------------------------------------------------------------------------------------------
+
+# The axes the paper reports: the bold columns of Eqs. 16, 20, 23 (force part for a
+# translation, moment part for a rotation).
+PAPER_AXES = {
+    "linear_spring": np.array([-0.648, -0.734, 0.200]),  # Eq. 16, column 1: the spring
+    "flexible_hinge": np.array([0.655, 0.007, 0.753]),  # Eq. 20, column 6: the xz diagonal
+    "membrane": np.array([-0.269, 0.003, 0.961]),  # Eq. 23, column 3: the normal (≈ z)
+}
+
+
+def _paper_rotations(n: int = 8) -> list[np.ndarray]:
+    rng = np.random.default_rng(1617)
+    return [pin.exp3(rng.normal(size=3)) for _ in range(n)]
+
+
+@pytest.mark.parametrize("kind", PAPER_KINDS)
+def test_the_papers_measured_stiffness_is_recognised(kind):
+    """Algorithm 3 on K = V Λ V⁻¹ rebuilt from the printed data: the paper says all three
+    were recognised (line spring, flexible hinge, membrane), with the axes it reports."""
+    e = classify(paper_stiffness(kind))
+    assert e.kind == kind
+    assert axis_angle(e.axis, PAPER_AXES[kind]) <= MAX_ANGLE
+    assert 0.0 < e.confidence <= 1.0
+    if kind == "flexible_hinge":  # "the most compliant axis is a vector in the xz diagonal"
+        assert axis_angle(e.axis, np.array([1.0, 0.0, 1.0])) <= math.radians(10.0)
+        assert e.parameters["bending_stiffness"] == pytest.approx(0.344, rel=0.01)  # Eq. 21
+        assert e.parameters["translational_stiffness"] == pytest.approx(200.3, rel=0.01)
+    if kind == "linear_spring":
+        assert e.parameters["stiffness"] == pytest.approx(1617.0, rel=0.01)  # Eq. 17
+        assert e.parameters["transverse_stiffness"] == pytest.approx(0.5 * (789.1 + 650.4), 0.01)
+    if kind == "membrane":
+        assert axis_angle(e.axis, Z) <= math.radians(20.0)  # "the least stiff direction is z"
+        assert e.parameters["normal_stiffness"] == pytest.approx(365.2, rel=0.01)  # Eq. 24
+
+
+@pytest.mark.parametrize("kind", PAPER_KINDS)
+def test_the_papers_stiffness_under_rotations_and_millimetres(kind):
+    """The paper's K is about an unknown reference point, so it is moved by rotations (and
+    units), not by point shifts: the same kind and the rotated axis."""
+    K = paper_stiffness(kind)
+    ref = classify(K)
+    for R in _paper_rotations():
+        e = classify(rotate_stiffness(K, R))
+        assert e.kind == kind
+        assert axis_angle(e.axis, R @ ref.axis) < 1e-6
+        assert e.confidence == pytest.approx(ref.confidence, abs=1e-9)
+    e = classify(_mm(K), thresholds=AxisThresholds(length_unit=1e-3))
+    assert e.kind == kind
+    assert axis_angle(e.axis, ref.axis) < 1e-6
+
+
+def test_what_the_printed_data_are_like():
+    """Why a literal Algorithm 3 on the frame-invariant decomposition fails on them."""
+    hinge, membrane = paper_stiffness("flexible_hinge"), paper_stiffness("membrane")
+    # Indefinite: the printed negative eigenvalues survive in the symmetric part.
+    assert np.linalg.eigvalsh(0.5 * (hinge + hinge.T))[0] == pytest.approx(-1.78, abs=0.01)
+    assert np.linalg.eigvalsh(0.5 * (membrane + membrane.T))[0] == pytest.approx(-3.27, abs=0.01)
+    # The generalized (Patterson–Lipkin) eigenscrews of the hinge come out complex.
+    delta = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), np.zeros((3, 3))]])
+    values = np.linalg.eigvals(delta @ hinge)
+    assert np.max(np.abs(values.imag)) == pytest.approx(13.6, abs=0.05)
+    # A literal "min(R) ≪ avg(R)" on the signed values: avg(R) = −0.075 < min's 0.344.
+    assert np.mean(paper_record("flexible_hinge")["values"][3:]) == pytest.approx(-0.075, abs=1e-3)
+    # The printed pitches do not follow from the printed vectors (29.2 printed, −23.9 here).
+    V = np.array(paper_record("linear_spring")["vectors"])
+    h = V[:3, 3] @ V[3:, 3] / (V[:3, 3] @ V[:3, 3])
+    assert h == pytest.approx(-23.9, abs=0.05)
+    assert paper_record("linear_spring")["pitches"][3] == pytest.approx(29.18, abs=0.01)
+
+
+@pytest.mark.parametrize("kind", PAPER_KINDS)
+def test_block_axes_reproduce_the_printed_eigenvalues(kind):
+    """T (translations, rotations held) and R (rotations, translations free) are the printed
+    translational and rotational eigenvalues within 1 %: the reading Algorithm 3 sees."""
+    e = classify(paper_stiffness(kind))
+    printed = np.array(paper_record(kind)["values"])
+    blocks = BlockAxes.from_stiffness(
+        0.5 * (paper_stiffness(kind) + paper_stiffness(kind).T), np.zeros(3)
+    )
+    np.testing.assert_allclose(np.sort(blocks.t_values), np.sort(printed[:3]), rtol=1e-2)
+    np.testing.assert_allclose(np.sort(blocks.r_values), np.sort(printed[3:]), rtol=1e-2)
+    assert e.screws.asymmetry < 0.01
+
+
+# Measured with seed 20261215: line spring 197/200, hinge 200/200, membrane 200/200.
+PAPER_NOISE_DRAWS = 200
+PAPER_NOISE_MIN_RATE = 0.95
+
+
+@pytest.mark.parametrize("kind", PAPER_KINDS)
+def test_the_papers_stiffness_with_5_percent_noise(kind):
+    """Every entry of K multiplied by (1 + 0.05 ε), ε ~ N(0, 1), seeded: still recognised in
+    at least 95 % of 200 draws."""
+    K = paper_stiffness(kind)
+    rng = np.random.default_rng(20261215)
+    hits = 0
+    for _ in range(PAPER_NOISE_DRAWS):
+        e = classify(K * (1.0 + 0.05 * rng.standard_normal((6, 6))))
+        hits += e.kind == kind and axis_angle(e.axis, PAPER_AXES[kind]) <= math.radians(15.0)
+    assert hits >= PAPER_NOISE_MIN_RATE * PAPER_NOISE_DRAWS, hits
+
+
+def test_rules_run_in_library_order():
+    """The paper's hinge also shows a membrane's translations (two ≈ stiff, one ≪): the hinge
+    rule runs first, and the membrane is reported as an alternative."""
+    kinds = [entry.kind for entry in DEFAULT_LIBRARY]
+    assert kinds.index("flexible_hinge") < kinds.index("membrane")
+    assert kinds.index("planar") < kinds.index("flexible_hinge")
+    e = classify(paper_stiffness("flexible_hinge"))
+    assert e.kind == "flexible_hinge"
+    assert "membrane" in dict(e.alternatives)

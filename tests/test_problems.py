@@ -226,8 +226,8 @@ def test_line_spring_stiffest_axis_is_the_spring() -> None:
     n /= np.linalg.norm(n)
     angle = math.degrees(math.acos(min(1.0, abs(float(vectors[:, -1] @ n)))))
     assert angle < 1.0
-    assert values[-1] >= 5.0 * values[1]
-    assert values[-1] == pytest.approx(1617.0, rel=0.01)  # the paper's Eq. 17
+    # the paper's Eq. 17: 1617 N/m along the spring, 789.1 and 650.4 N/m across
+    assert values == pytest.approx([650.4, 789.1, 1617.0], rel=0.01)
 
 
 def test_flexible_hinge_is_compliant_along_z_at_the_gripper() -> None:
