@@ -54,6 +54,22 @@ def small_motion(pose: pin.SE3, reference: pin.SE3) -> np.ndarray:
     )
 
 
+def motion_increment(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """The exact motion δξ (6,) from ``old`` to ``new``, both small motions from one reference.
+
+    ``new`` and ``old`` are [Δp; φ] as :func:`small_motion` returns them (φ the rotation vector
+    from the reference, world axes). The translation part is the difference; the rotation part
+    is the relative rotation, ``log3(exp3(φ_new) exp3(φ_old)ᵀ)`` in world axes — not
+    ``φ_new − φ_old``, which is first-order only: for a small rotation ω a distance |φ| from
+    the reference that difference is J⁻¹(φ) ω, which mixes in ½ φ × ω (a cross-axis error of
+    |φ|/2: 2.5 % at 0.05 rad, 10 % at 0.2 rad, 25 % at 0.5 rad) and rescales the part of ω
+    across φ by ~|φ|²/12, so a regressor built from it sees a rotational stiffness rotated and
+    rescaled the further the robot has turned from where the estimator started.
+    """
+    rotation = pin.exp3(new[3:]) @ pin.exp3(old[3:]).T
+    return np.concatenate([new[:3] - old[:3], pin.log3(rotation)])
+
+
 class StiffnessEstimator(abc.ABC):
     """Interface of stiffness estimators.
 
@@ -154,7 +170,7 @@ class ProbeEstimator(StiffnessEstimator):
     def _close_leg(self, motion: np.ndarray, wrench: np.ndarray) -> None:
         assert self._start is not None
         start_motion, start_wrench = self._start
-        self._motions.append(motion - start_motion)
+        self._motions.append(motion_increment(motion, start_motion))
         self._changes.append(wrench - start_wrench)
         self._start = (motion, wrench.copy())
         self._tick = 0
@@ -263,7 +279,7 @@ class LagCompensator:
         if self._reference is None:
             self._reference = pose.copy()
         now = small_motion(pose, self._reference)
-        self._lead = now - self._pose.push(self._sensor.push(now))
+        self._lead = motion_increment(now, self._pose.push(self._sensor.push(now)))
 
     def correct(self, wrench: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
         """The wrench now (6,), from this tick's reading and the estimate K̂."""
@@ -476,7 +492,8 @@ class RecursiveLeastSquares(StiffnessEstimator):
     Each tick the reading passes through the estimator's own moving average
     (``estimator_filter_window``) and the pose ζ (a small motion from the first pose, [m, rad])
     through the sensor's and the estimator's, so both lag alike; the increments over ``lag``
-    ticks, x = Δζ̄ and y = Δw, obey y = −K x. The filter fits the scaled regressor S x
+    ticks, x = δξ̄ (the exact relative motion between the two filtered poses,
+    :func:`motion_increment`) and y = Δw, obey y = −K x. The filter fits the scaled regressor S x
     (S = 1/excitation amplitude per axis, so every direction weighs alike), with K̂ = −(Θᵀ) S.
     No update is made while the increment is too small to carry information.
 
@@ -609,7 +626,7 @@ class RecursiveLeastSquares(StiffnessEstimator):
         if len(self._history) <= self._lag:
             return
         old_pose, old_wrench = self._history[0]
-        x = self._scale * (self._pose_filtered - old_pose)
+        x = self._scale * motion_increment(self._pose_filtered, old_pose)
         y = -(wrench - old_wrench)  # y = K x_physical = (K S⁻¹) x
         if float(x @ x) < 1e-6:  # no information in this increment: do not wind up P
             return

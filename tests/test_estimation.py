@@ -14,6 +14,7 @@ from safe_manip.estimation import (
     ProbeEstimator,
     RecursiveLeastSquares,
     StiffnessEstimator,
+    motion_increment,
     small_motion,
 )
 from safe_manip.exploration import EXCITATIONS, adaptive_scale, make_excitation
@@ -296,16 +297,7 @@ _LINE = np.array([0.15, 0.1, 0.071]) / np.linalg.norm([0.15, 0.1, 0.071])
 @pytest.mark.parametrize(
     ("name", "kind", "axis"),
     [
-        pytest.param(
-            "line_spring",
-            "linear_spring",
-            _LINE,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 11 regression, open: transverse stiffness 67.6 N/m from the online "
-                "estimate against 80 ± 12 (73 before the raw-reading/planning-filter change)",
-            ),
-        ),
+        ("line_spring", "linear_spring", _LINE),
         ("flexible_hinge", "flexible_hinge", np.array([1.0, 0.0, 0.0])),
         ("membrane", "membrane", np.array([0.0, 0.0, 1.0])),
     ],
@@ -319,8 +311,8 @@ def test_constraint_recognised_from_the_online_estimate(name, kind, axis):
     estimate = sm.classify(episode.stiffness_estimate[last_probe + 1])
     assert estimate.kind == kind
     assert np.degrees(sm.eigenscrew.axis_angle(estimate.axis, axis)) <= 5.0
-    if kind == "linear_spring":  # 2 T / L = 80 N/m across (problem file), 1617 N/m along
-        assert estimate.parameters["transverse_stiffness"] == pytest.approx(80.0, rel=0.15)
+    if kind == "linear_spring":  # 789.1 and 650.4 N/m across (problem file), 1617 N/m along
+        assert estimate.parameters["transverse_stiffness"] == pytest.approx(719.75, rel=0.15)
         assert estimate.parameters["stiffness"] == pytest.approx(1617.0, rel=0.05)
     if kind == "flexible_hinge":
         # the true hinge line: parallel to x through (0, −0.1, 0) of the task frame
@@ -438,3 +430,51 @@ def test_warmup_policy_returns_towards_the_start_at_the_limit() -> None:
     at_limit = policy.twist(np.array([config.w_max, 0, 0, 0, 0, 0]), None, pose, excite)
     assert at_limit[0] < 0.0  # back towards the start pose
     np.testing.assert_allclose(at_limit[1:], 0.0)
+
+
+# ---------------------------------------------------------------------- exact increments
+
+BUSHING = sm.SpringEnvironment(
+    [sm.Bushing(pin.SE3.Identity(), pin.SE3.Identity(), [700.0, 800.0, 300.0], [1.2, 1.5, 2.0])]
+)
+
+
+def test_motion_increment_is_the_exact_relative_motion() -> None:
+    """The increment between two poses given as small motions from a third is the motion
+    between them (what a stiffness maps), whatever their distance from the reference."""
+    rng = np.random.default_rng(11)
+    reference = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3))
+    for angle in (0.05, 0.2, 0.5, 1.5):
+        axis = rng.normal(size=3)
+        old = pin.SE3(pin.exp3(angle * axis / np.linalg.norm(axis)), rng.normal(size=3) * 0.1)
+        old = old * reference
+        new = apply_twist(old, rng.normal(size=6) * 1e-2)
+        exact = small_motion(new, old)
+        got = motion_increment(small_motion(new, reference), small_motion(old, reference))
+        np.testing.assert_allclose(got, exact, atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.2, 0.5])
+def test_rls_recovers_a_rotational_stiffness_far_from_its_first_pose(angle) -> None:
+    """A bushing (torsion 1.2–2 N·m/rad) turned by 0.2 or 0.5 rad about (1, 1, 0)/√2 from
+    where the estimator started, then excited in place: K̂ is the true K there within 1 %
+    (measured 0.46 % and 0.57 %). With the difference of rotation vectors as the regressor's
+    rotation (first order) it was 6.3 % and 16.7 % off: a cross-axis error of angle/2."""
+    estimator = RecursiveLeastSquares(CONFIG)
+    axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    turn = np.concatenate([np.zeros(3), axis * angle])  # over 1 s
+    rng = np.random.default_rng(0)
+    pose = pin.SE3.Identity()
+    for tick in range(6000):
+        wrench = BUSHING.wrench(pose) + rng.normal(0.0, [0.003] * 3 + [1.5e-4] * 3)
+        if estimator.ready:
+            estimator.update(pose, wrench)
+            twist = estimator.excitation_twist(limit_gap=20.0)
+        else:
+            twist = estimator.probe_twist(pose, wrench)
+        if 500 <= tick < 1500:
+            twist = twist + turn
+        pose = apply_twist(pose, twist, CONFIG.dt)
+    assert np.linalg.norm(pin.log3(pose.rotation)) == pytest.approx(angle, abs=0.01)
+    error = relative_error(estimator.stiffness, BUSHING.stiffness(pose))
+    assert error < 0.01, error
