@@ -14,9 +14,12 @@ Two setups, each problem of ``problems/`` with the QP and the potential-field pl
   detection).
 
 Ratios are of the true wrench in the limit's fixed metric ‖[f; m/L]‖; "K error" is
-:func:`safe_manip.estimation.stiffness_error` of the estimate at the last tick;
-"re-identifications" counts the changes of the environment the estimator detected
-(``Status.EXPLORING`` phases).
+:func:`safe_manip.estimation.stiffness_error` of the estimate: "while moving" its median over the
+ticks that move towards the goal (status normal or limit active, gripper speed above 2 mm/s),
+"at end" at the last tick; "α̂ error" is the largest |α̂/α − 1| (Eq. 8, estimate against true K)
+over the settled ticks (status normal, limit active or goal reached: not probing, exploring,
+recovering or holding); "re-identifications" counts the changes of the environment the
+estimator detected (``Status.EXPLORING`` phases).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 
 import safe_manip as sm
 from safe_manip.estimation import stiffness_error
+from safe_manip.spatial import stiffness_alpha
 
 PROBLEMS = (
     "triangle_goal_a",
@@ -43,8 +47,9 @@ PROBLEMS = (
 )
 HEADER = (
     "| problem | planner | outcome | final position error [mm] | final orientation error [rad] "
-    "| max ‖[f; m/L]‖/w_max | max ‖f‖/w_max | K error at end | re-identifications | ticks |\n"
-    "|---|---|---|--:|--:|--:|--:|--:|--:|--:|"
+    "| max ‖[f; m/L]‖/w_max | max ‖f‖/w_max | K error while moving | K error at end | α̂ error "
+    "| re-identifications | ticks |\n"
+    "|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|"
 )
 
 
@@ -60,14 +65,35 @@ def _problem(name: str, setup: str, planner: str) -> sm.ManipulationProblem:
 def _row(job: tuple[str, str, str]) -> str:
     name, setup, planner = job
     episode = sm.simulate(_problem(name, setup, planner))
-    error = stiffness_error(episode.stiffness_estimate[-1], episode.stiffness_true[-1])
+    errors = np.array(
+        [
+            stiffness_error(K_hat, K)
+            for K_hat, K in zip(episode.stiffness_estimate, episode.stiffness_true, strict=True)
+        ]
+    )
+    error = errors[-1]
+    nominal = np.isin(episode.status, [sm.Status.NORMAL.value, sm.Status.LIMIT_ACTIVE.value])
+    speed = np.linalg.norm(episode.twist[:, :3], axis=1)
+    moving = nominal & (speed > 2e-3)
+    moving_error = f"{100 * np.median(errors[moving]):.0f} %" if moving.any() else "—"
+    settled = nominal | (episode.status == sm.Status.GOAL_REACHED.value)
+    alpha_error = "—"
+    if settled.any():
+        ratios = [
+            stiffness_alpha(K_hat) / stiffness_alpha(K)
+            for K_hat, K in zip(
+                episode.stiffness_estimate[settled], episode.stiffness_true[settled], strict=True
+            )
+        ]
+        alpha_error = f"{100 * float(np.max(np.abs(np.array(ratios) - 1.0))):.0f} %"
     exploring = (episode.status == sm.Status.EXPLORING.value).astype(int)
     phases = int(np.count_nonzero(np.diff(exploring) == 1)) + int(exploring[0])
     outcome = "reached" if episode.reached_goal else "stopped short"
     return (
         f"| {name} | {planner} | {outcome} | {1e3 * episode.position_error[-1]:.2f} "
         f"| {episode.orientation_error[-1]:.4f} | {episode.max_wrench_ratio:.3f} "
-        f"| {float(np.max(episode.force_ratio)):.3f} | {100 * error:.0f} % | {phases} "
+        f"| {float(np.max(episode.force_ratio)):.3f} | {moving_error} | {100 * error:.0f} % "
+        f"| {alpha_error} | {phases} "
         f"| {len(episode)} |"
     )
 
