@@ -57,9 +57,9 @@ which Table II may call rigid, and Algorithm 3's rule is the finer one.
 preload's geometric term or estimation noise; ``Eigenscrews.asymmetry`` reports its share).
 Measured K are often indefinite (the paper's hinge and membrane: −1.78 and −3.27 N·m/rad), which
 makes the generalized (Patterson–Lipkin) eigenscrews complex and a literal "min(R) < avg(R)"
-meaningless (the hinge's avg(R) = −0.075). Algorithm 3's rules compare magnitudes |λ|, as the
+meaningless (the hinge's avg(R) = −0.075). Algorithm 3's rules compare magnitudes ``|λ|``, as the
 paper writes ``|ᵗe₁| ≈ |ᵗe₂|``: a negative eigenvalue is an axis along which the wrench changes by
-|λ| per unit motion, so it is not a compliant direction. Pitches are not relied on for the
+``|λ|`` per unit motion, so it is not a compliant direction. Pitches are not relied on for the
 measured form: the paper's printed pitches do not follow from its printed eigenvectors.
 
 ``classify`` costs one 6 × 6 and a few 3 × 3 symmetric eigendecompositions plus Python
@@ -149,9 +149,9 @@ class BlockAxes(NamedTuple):
     (the hinge's compliant rotation (0.656, 0.008, 0.755), the xz diagonal).
 
     Indefinite or asymmetric K: only the symmetric part is read (as everywhere in
-    :mod:`~safe_manip.eigenscrew`); the rules compare *magnitudes* |λ| — Algorithm 3 writes
+    :mod:`~safe_manip.eigenscrew`); the rules compare *magnitudes* ``|λ|`` — Algorithm 3 writes
     ``|ᵗe₁| ≈ |ᵗe₂|`` — so a negative eigenvalue (a destabilising preload, or estimation error)
-    counts as an axis whose wrench changes by |λ| per unit motion: it is not a free direction.
+    counts as an axis whose wrench changes by ``|λ|`` per unit motion: it is not a free direction.
     This is what makes the paper's hinge a hinge: its most compliant rotation is the printed
     0.344 N·m/rad, not the −1.78.
 
@@ -675,7 +675,7 @@ class FlexibleHingeConstraint(LibraryConstraint):
        the lever arm.
     2. **Algorithm 3** on :class:`BlockAxes` (the measured form, the paper's Eqs. 20–22):
        ``min(R) ≪ avg(R)`` (the compliant rotation takes at least ``share`` of the rotational
-       compliance) while the other rotations are held (the stiffest |R| at least a decade above
+       compliance) while the other rotations are held (the stiffest ``|R|`` at least a decade above
        Table II's free row, ``contrast · γ_c · k_ref · L²``: a membrane's rotations about its
        contact point are free, and their estimates are noise); ``min(T) ≪ avg(T)`` with the two
        stiff translations ``≈``; and the compliant rotation ``⊥`` the compliant translation.

@@ -60,10 +60,10 @@ def motion_increment(new: np.ndarray, old: np.ndarray) -> np.ndarray:
     ``new`` and ``old`` are [Δp; φ] as :func:`small_motion` returns them (φ the rotation vector
     from the reference, world axes). The translation part is the difference; the rotation part
     is the relative rotation, ``log3(exp3(φ_new) exp3(φ_old)ᵀ)`` in world axes — not
-    ``φ_new − φ_old``, which is first-order only: for a small rotation ω a distance |φ| from
+    ``φ_new − φ_old``, which is first-order only: for a small rotation ω a distance ``|φ|`` from
     the reference that difference is J⁻¹(φ) ω, which mixes in ½ φ × ω (a cross-axis error of
-    |φ|/2: 2.5 % at 0.05 rad, 10 % at 0.2 rad, 25 % at 0.5 rad) and rescales the part of ω
-    across φ by ~|φ|²/12, so a regressor built from it sees a rotational stiffness rotated and
+    ``|φ|/2``: 2.5 % at 0.05 rad, 10 % at 0.2 rad, 25 % at 0.5 rad) and rescales the part of ω
+    across φ by ~``|φ|²/12``, so a regressor built from it sees a rotational stiffness rotated and
     rescaled the further the robot has turned from where the estimator started.
     """
     rotation = pin.exp3(new[3:]) @ pin.exp3(old[3:]).T
