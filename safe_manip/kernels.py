@@ -30,7 +30,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["PARAMS", "assemble", "damped_inverse", "joint_room", "scaled_rows", "verify"]
+__all__ = [
+    "PARAMS",
+    "assemble",
+    "damped_inverse",
+    "joint_room",
+    "psd_part",
+    "scaled_rows",
+    "verify",
+]
 
 #: Order of the scalar settings in the ``params`` array :func:`assemble` takes.
 PARAMS = (
@@ -298,3 +306,15 @@ def joint_room(
             room = min(room, position)
         scale = min(scale, max(room, 0.0) / max(abs(d_i), 1e-300))
     return scale
+
+
+# ---------------------------------------------------------------------------- the estimate
+
+
+@njit(cache=True)
+def psd_part(K: np.ndarray) -> np.ndarray:
+    """K_s (6, 6): :func:`~safe_manip.spatial.symmetric_psd_part` — the symmetric part with its
+    negative eigenvalues clipped to zero."""
+    sym = 0.5 * (K + K.T)
+    values, vectors = np.linalg.eigh(sym)
+    return (vectors * np.maximum(values, 0.0)) @ vectors.T

@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 import qpsolvers
 
+from . import kernels
 from ._validation import as_se3
 from .arm import Arm
 from .atlas import StiffnessAtlas
@@ -234,6 +235,8 @@ class SafeManipulator:
         self._ticks = 0
         self.alpha = DEFAULT_ALPHA  #: α̂ [m/rad] of the last tick (weighs the objective)
         self._psd_cache: tuple[np.ndarray, np.ndarray] | None = None
+        v, w = self.config.planning.max_linear_speed, self.config.planning.max_angular_speed
+        self._speed = np.array([v, v, v, w, w, w])  # the twist's speed bounds
 
     # ------------------------------------------------------------------ helpers
 
@@ -286,7 +289,9 @@ class SafeManipulator:
     def _psd_part(self, K: np.ndarray) -> np.ndarray:
         """K_s of the estimate, recomputed only when the estimate changes."""
         if self._psd_cache is None or not np.array_equal(K, self._psd_cache[0]):
-            self._psd_cache = (K.copy(), symmetric_psd_part(K))
+            K = np.ascontiguousarray(K, dtype=float)
+            psd = kernels.psd_part if self.config.planning.compiled else symmetric_psd_part
+            self._psd_cache = (K.copy(), psd(K))
         return self._psd_cache[1]
 
     def _ratios(self, reading: np.ndarray | None) -> dict[str, float]:
@@ -501,9 +506,10 @@ class SafeManipulator:
         room = w_lim - weighted_wrench_norm(tick.w_plan, length)
         exploring = self.estimator.exploring and self.planner.slows_to_explore
         tick.exploring = exploring
+        error = pose_error(tick.pose, self.goal)
         tick.info.update(
             alpha=alpha,
-            task_error=self.task_error(tick.pose, alpha),
+            task_error=float(np.linalg.norm(task_weights(alpha) * error)),
             constraint=region.constraint if region is not None else None,
         )
         return PlanRequest(
@@ -521,6 +527,7 @@ class SafeManipulator:
             self.robot,
             tick.q,
             tick.J,
+            error,
         )
 
     def _execute(self, tick: _Tick, request: PlanRequest, plan: Plan) -> StepResult:
@@ -548,7 +555,7 @@ class SafeManipulator:
         # Within RECOVERY_TOL of the planning limit is "at the limit" (second-order overshoot
         # of the linearisation is ~1e-4 N); beyond it the tick is recovering with slack.
         tol = RECOVERY_TOL * c.safety.w_max
-        speed = np.array([c.planning.max_linear_speed] * 3 + [c.planning.max_angular_speed] * 3)
+        speed = self._speed
         limit = tick.twist_limit
         budget_binds = scale < 1.0 or bool(
             np.any((limit < speed) & (np.abs(achieved) >= limit * (1 - 1e-6)))

@@ -105,10 +105,35 @@ def test_compiled_and_reference_tick_command_the_same_joint_velocities(name, sol
     assert np.max(np.abs(fused - parts)) <= tol
 
 
+def _safe_scale_reference(tick, twist, tol=1e-9):
+    """TickQP.safe_scale as it was written before it became a kernel call."""
+    if not np.isfinite(twist).all():
+        return 0.0
+    t = 1.0
+    over = twist > tick.twist_upper + tol
+    under = twist < tick.twist_lower - tol
+    if over.any():
+        t = min(t, float(np.min(tick.twist_upper[over] / twist[over])))
+    if under.any():
+        t = min(t, float(np.min(tick.twist_lower[under] / twist[under])))
+    A, lower, upper = tick.rows
+    demand = A[:, :N_TWIST] @ twist
+    base = A[:, N_TWIST] * tick.required_slack(np.zeros(N_TWIST))
+    high = demand + base > upper + tol
+    low = demand + base < lower - tol
+    if high.any():
+        room = np.maximum(upper[high] - base[high], 0.0)
+        t = min(t, float(np.min(room / demand[high])))
+    if low.any():
+        room = np.minimum(lower[low] - base[low], 0.0)
+        t = min(t, float(np.min(room / demand[low])))
+    return max(0.0, t)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_verify_equals_the_python_checks(seed):
-    """kernels.verify = constraint_violation, the wrench-limit row and TickQP.safe_scale, on
+    """kernels.verify = constraint_violation, the wrench-limit row and the safe scale, on
     random QPs and random answers (feasible, infeasible, above the limit)."""
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 12))
@@ -147,7 +172,8 @@ def test_verify_equals_the_python_checks(seed):
     assert violation == pytest.approx(constraint_violation(tick, x), abs=1e-12)
     assert row_value == pytest.approx(float(tick.limit_row @ x[:N_TWIST]), abs=1e-12)
     assert still == tick.required_slack(np.zeros(N_TWIST))
-    assert scale == pytest.approx(tick.safe_scale(x[:N_TWIST]), abs=1e-12)
+    assert scale == pytest.approx(_safe_scale_reference(tick, x[:N_TWIST]), abs=1e-12)
+    assert tick.safe_scale(x[:N_TWIST]) == scale
 
 
 def test_verify_on_the_committed_ticks():
@@ -161,7 +187,7 @@ def test_verify_on_the_committed_ticks():
             A, lower, upper, tick.lb, tick.ub, tick.limit_row, tick.gamma, tick.limit_value, x, 1e-9
         )
         assert violation == pytest.approx(constraint_violation(tick, x), abs=1e-12)
-        assert scale == pytest.approx(tick.safe_scale(out.twist), abs=1e-12)
+        assert scale == pytest.approx(_safe_scale_reference(tick, out.twist), abs=1e-12)
 
 
 def _damped_inverse_reference(J_s, threshold, max_damping):
@@ -222,3 +248,17 @@ def test_joint_room_equals_the_python_loop(seed, with_dt):
         q, direction, 2.0, 0.0 if dt is None else dt, base, q_lower, q_upper, v_max, 1e-12
     )
     assert got == expected
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0, 1, 3]))
+def test_psd_part_equals_the_reference(seed, negative):
+    """kernels.psd_part = spatial.symmetric_psd_part on asymmetric, indefinite and repeated-
+    eigenvalue K."""
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    values = rng.choice([1.0, 1.0, 50.0, 2000.0], size=6)  # repeated eigenvalues too
+    values[:negative] *= -1.0
+    K = (Q * values) @ Q.T + rng.normal(scale=5.0, size=(6, 6)) * rng.integers(0, 2)
+    expected = sm.spatial.symmetric_psd_part(K)
+    np.testing.assert_allclose(kernels.psd_part(K), expected, atol=1e-10 * np.abs(K).max())

@@ -122,15 +122,9 @@ def recorded_ticks():
     return _recorded_ticks()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 11 regression, open: at the planning limit the safety budget's twist bounds "
-    "make a degenerate active set (limit row + 2-4 box bounds) on which the OSQP fast path fails "
-    "on 2 of the 200 committed ticks (max iterations / inaccurate); DAQP and Clarabel agree",
-)
 def test_fast_path_matches_reference_on_recorded_ticks(recorded_ticks):
     """Same answers within 1e-6. The cold reference (qpsolvers → fresh OSQP) may, rarely, run
-    out of iterations near a degenerate active set (2 of 3481 ticks of this run); those ticks
+    out of iterations near a degenerate active set (1 of the 200 committed ticks); those ticks
     are counted, not compared, and must stay rare. The fast path must always converge."""
     workspace = OsqpWorkspace()
     worst = 0.0
@@ -285,12 +279,6 @@ def test_nominal_twist_moves_straight_in_pose_space(speed_scale):
     assert np.max(np.abs(twist) / bound) == pytest.approx(speed_scale, rel=2e-3)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 11 regression, open: at the planning limit the safety budget's twist bounds "
-    "make a degenerate active set (limit row + 2-4 box bounds) on which the OSQP fast path fails "
-    "on 2 of the 200 committed ticks (max iterations / inaccurate); DAQP and Clarabel agree",
-)
 def test_daqp_fast_path_matches_the_osqp_fast_path(recorded_ticks):
     """DAQP called directly (``solver="daqp"``) solves the same ticks to the same twists."""
     pytest.importorskip("daqp")
@@ -307,12 +295,14 @@ def test_daqp_fast_path_matches_the_osqp_fast_path(recorded_ticks):
 
 @pytest.mark.skipif("daqp" not in qpsolvers.available_solvers, reason="pip install daqp")
 def test_a_fallback_chain_answers_the_ticks_osqp_fails(recorded_ticks):
-    """The OSQP fast path fails on a few degenerate recorded ticks (the strict xfails above);
-    ``FallbackSolver(OsqpWorkspace(), DaqpWorkspace())`` answers every tick, and where OSQP
-    succeeds the chain's answer is OSQP's own."""
+    """An OSQP workspace held to 30 iterations fails on the recorded ticks at the limit;
+    ``FallbackSolver(that, DaqpWorkspace())`` answers every tick, and where OSQP succeeds the
+    chain's answer is OSQP's own."""
     from safe_manip.planning.solvers import DaqpWorkspace, FallbackSolver
 
-    alone, chain = OsqpWorkspace(), FallbackSolver(OsqpWorkspace(), DaqpWorkspace())
+    short = {"max_iter": 30}
+    alone = OsqpWorkspace(short)
+    chain = FallbackSolver(OsqpWorkspace(short), DaqpWorkspace())
     failed = 0
     for tick in recorded_ticks:
         first = alone.solve(tick)
@@ -323,4 +313,4 @@ def test_a_fallback_chain_answers_the_ticks_osqp_fails(recorded_ticks):
             assert "fallback 1 (DaqpWorkspace)" in answer.message
         else:
             np.testing.assert_allclose(answer.twist, first.twist, atol=1e-12)
-    assert failed >= 1  # the chain was exercised (the xfails above count the failures)
+    assert failed >= 1  # the chain was exercised

@@ -44,6 +44,7 @@ class PlanRequest:
         twist_limit: the safety layer's per-axis twist bounds (6,) [m/s, rad/s].
         energy: the tracked elastic energy [J] (the potential field's E).
         robot: the arm; q (n,) and jacobian (6, n) at this tick.
+        pose_error: e (6,) [m, rad] from ``pose`` to ``goal`` if the caller has it.
     """
 
     pose: pin.SE3
@@ -60,6 +61,7 @@ class PlanRequest:
     robot: Any = None
     q: np.ndarray | None = None
     jacobian: np.ndarray | None = field(default=None, repr=False)
+    pose_error: np.ndarray | None = None
 
 
 @dataclass
@@ -162,6 +164,7 @@ class QPPlanner:
                 robot=r.robot,
                 q=r.q,
                 jacobian=r.jacobian,
+                error=r.pose_error,
             )
         parts = (*default_constraints(r.robot is not None), *self.extra_constraints)
         return build_qp(

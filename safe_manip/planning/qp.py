@@ -224,27 +224,13 @@ class TickQP(qpsolvers.Problem):
         needs (so a scaled twist never asks for more wrench than standing still). Used to shrink
         a doubtful solver answer and to re-check the twist the joints actually achieve.
         """
+        twist = np.asarray(twist, dtype=float)
         if not np.isfinite(twist).all():
             return 0.0
-        t = 1.0
-        over = twist > self.twist_upper + tol
-        under = twist < self.twist_lower - tol
-        if over.any():
-            t = min(t, float(np.min(self.twist_upper[over] / twist[over])))
-        if under.any():
-            t = min(t, float(np.min(self.twist_lower[under] / twist[under])))
         A, lower, upper = self.rows
-        demand = A[:, :N_TWIST] @ twist  # row values at t = 1, the slack part apart
-        base = A[:, N_TWIST] * self.required_slack(np.zeros(N_TWIST))
-        high = demand + base > upper + tol
-        low = demand + base < lower - tol
-        if high.any():
-            room = np.maximum(upper[high] - base[high], 0.0)
-            t = min(t, float(np.min(room / demand[high])))
-        if low.any():
-            room = np.minimum(lower[low] - base[low], 0.0)
-            t = min(t, float(np.min(room / demand[low])))
-        return max(0.0, t)
+        x = np.append(twist, 0.0)
+        limit_row, gamma, value = self.limit_row, self.gamma, self.limit_value
+        return kernels.verify(A, lower, upper, self.lb, self.ub, limit_row, gamma, value, x, tol)[3]
 
 
 def default_objectives() -> tuple[ObjectiveTerm, ...]:
@@ -380,12 +366,14 @@ def build_default_qp(
     robot: Any,
     q: np.ndarray,
     jacobian: np.ndarray,
+    error: np.ndarray | None = None,
 ) -> TickQP:
     """:func:`build_qp` with the default parts, fused and compiled (:func:`.kernels.assemble`).
 
     The same QP as ``build_qp(..., robot=robot, q=q, jacobian=jacobian)`` with the default
     objective terms and constraints (equal to <= 1e-12, ``tests/test_kernels.py``), in one
-    compiled call. ``alpha`` and ``stiffness_psd`` are required (the controller has them).
+    compiled call. ``alpha`` and ``stiffness_psd`` are required (the controller has them);
+    ``error`` is ``pose_error(pose, goal)`` if the caller has it.
     """
     if not np.isfinite(alpha) or alpha <= 0.0:
         alpha = DEFAULT_ALPHA
@@ -411,7 +399,7 @@ def build_default_qp(
             JOINT_ROW_MARGIN,
         ]
     )
-    error = pose_error(pose, goal)
+    error = pose_error(pose, goal) if error is None else error
     wrench = np.asarray(wrench, dtype=float)
     P, q_cost, A, lower, upper, lb, ub, limit_value = kernels.assemble(
         error,

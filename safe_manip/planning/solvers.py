@@ -38,13 +38,18 @@ except ImportError:  # pragma: no cover - optional
 FEASIBILITY_TOL = 1e-6
 
 #: OSQP settings. The defaults (1e-3) let a constraint be violated by ~1e-3. Here ADMM stops at
-#: 1e-5 and solution polishing (an equality-constrained solve on the detected active set) makes
+#: 1e-6 and solution polishing (an equality-constrained solve on the detected active set) makes
 #: the answer exact to ~1e-10 whenever it succeeds; every answer is verified to 1e-6 anyway, and
-#: an unpolished one is re-solved cold. (At 1e-6 the online estimate's changing K̂ cost ~900
-#: ADMM iterations per tick on the goal-B replay; at 1e-5, ~275, with the same answers.)
+#: an unpolished one is re-solved cold. OSQP's own Ruiz equilibration is off (``scaling = 0``):
+#: the variable scaling D (:func:`variable_scale`) already makes the task Hessian ~2I, and on
+#: top of it the equilibration of the trust-region and limit rows (entries ~K̂·dt) slowed ADMM
+#: at the limit's degenerate active set. Measured on 2000 goal-B replay ticks against DAQP:
+#: scaling 10 (OSQP's default) with 1e-5: 8 failed solves, 4 answers off by > 1e-6, ~4.3× the
+#: time; scaling 0 with 1e-6: none failed, none off by > 1e-6, every answer polished.
 OSQP_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-5,
-    "eps_rel": 1e-5,
+    "eps_abs": 1e-6,
+    "eps_rel": 1e-6,
+    "scaling": 0,
     "polishing": True,
     "max_iter": 4000,
     "verbose": False,
@@ -52,8 +57,16 @@ OSQP_SETTINGS: dict[str, Any] = {
 
 #: Per-backend settings for the reference path (anything not named: the backend's defaults).
 REFERENCE_SETTINGS: dict[str, dict[str, Any]] = {
-    # Cold starts need more ADMM iterations near a degenerate active set than warm ones.
-    "osqp": {**{k: v for k, v in OSQP_SETTINGS.items() if k != "verbose"}, "max_iter": 50000},
+    # Cold starts need more ADMM iterations near a degenerate active set than warm ones, and
+    # a tighter tolerance for polishing to find the active set (at 1e-6 one of the 200
+    # committed goal-B ticks stays unpolished, 6.5e-4 m/s off; at 1e-8 all agree with DAQP to
+    # 1e-12 but one that runs out of iterations).
+    "osqp": {
+        **{k: v for k, v in OSQP_SETTINGS.items() if k != "verbose"},
+        "eps_abs": 1e-8,
+        "eps_rel": 1e-8,
+        "max_iter": 50000,
+    },
     "scs": {"eps_abs": 1e-7, "eps_rel": 1e-7},
     # Interior point: at the default 1e-8 gap an active bound is approached only to ~1e-5.
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
