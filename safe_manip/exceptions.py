@@ -31,3 +31,21 @@ class InvalidProblemError(SafeManipError, ValueError):
         super().__init__(f"{path}: `{key}`: {message}")
         self.path = path
         self.key = key
+
+
+class ReplayError(SafeManipError):
+    """A recorded episode cannot be replayed (drawn) with the problem given or found for it.
+
+    Raised by :mod:`safe_manip.viz` when no problem file can be found for an episode, or the
+    problem's arm and task frame do not reproduce the episode's recorded poses.
+
+    Attributes:
+        episode: what the episode is (its file, or its name when it was not read from a file).
+        problem: the problem file tried (``""`` when none was found).
+    """
+
+    def __init__(self, episode: str, problem: str, message: str) -> None:
+        where = f"{episode} with {problem}" if problem else episode
+        super().__init__(f"{where}: {message}")
+        self.episode = episode
+        self.problem = problem
