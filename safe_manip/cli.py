@@ -178,6 +178,21 @@ def _campaign(args: argparse.Namespace) -> int:
     return 1 if report.summary()["violations"] else 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from .viz import DEFAULT_MAX_FRAMES, view  # the viewer is optional: import it only here
+
+    max_frames = DEFAULT_MAX_FRAMES if args.max_frames is None else args.max_frames
+    if args.html is not None:  # write the page and exit
+        path = view(
+            args.episode, args.problem, html=args.html, open_browser=False, max_frames=max_frames
+        )
+        print(f"replay: {path} ({path.stat().st_size / 1e6:.2f} MB, self-contained)")
+        return 0
+    path = view(args.episode, args.problem, open_browser=not args.no_open, max_frames=max_frames)
+    print(f"replay: {path}" + ("" if args.no_open else " (opened in the web browser)"))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="safe-manip", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -228,6 +243,35 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--out", default="campaign.json", help="JSON report (written atomically)")
     camp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     camp.set_defaults(func=_campaign)
+    viewer = sub.add_parser(
+        "view",
+        help="3D replay of an episode in the web browser (a self-contained HTML page)",
+        description="Replay an episode (.npz written by `safe-manip run`) in 3D: the arm, the "
+        "object, the elements coloured by force, the wrench against its limit, the goal, the "
+        "path and its stiffness regions, with a time slider and a status panel.",
+    )
+    viewer.add_argument("episode", help="episode .npz file")
+    viewer.add_argument(
+        "--problem",
+        default=None,
+        metavar="FILE",
+        help="the problem .toml it was recorded on (default: <episode name>.toml next to the "
+        "episode, in ./problems or in the shipped problems)",
+    )
+    viewer.add_argument(
+        "--html", default=None, metavar="FILE", help="write the page to FILE and exit (no browser)"
+    )
+    viewer.add_argument(
+        "--no-open", action="store_true", help="write the page to a temporary file, do not open it"
+    )
+    viewer.add_argument(
+        "--max-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="ticks kept in the page, evenly spaced (default 400)",
+    )
+    viewer.set_defaults(func=_view)
     return parser
 
 
