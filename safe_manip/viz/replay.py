@@ -309,6 +309,15 @@ def _check_matches(
                 f"{k} (differ by {error:.3g} m): the episode was not recorded on this problem "
                 f"(episode {episode.name!r}, problem {problem.name!r})"
             )
+        pose = pin.SE3(recorded[:3, :3], recorded[:3, 3])
+        forces = problem.environment.element_forces(pose)
+        error = float(np.max(np.abs(forces - episode.element_forces[k])))
+        if error > 1e-6 * max(1.0, float(np.max(np.abs(forces)))):
+            raise fail(
+                f"the problem's environment does not reproduce the recorded element forces of "
+                f"tick {k} (differ by {error:.3g} N): the episode was not recorded on this "
+                f"problem (episode {episode.name!r}, problem {problem.name!r})"
+            )
 
 
 # ---------------------------------------------------------------------- build
