@@ -49,3 +49,15 @@ class ReplayError(SafeManipError):
         super().__init__(f"{where}: {message}")
         self.episode = episode
         self.problem = problem
+
+
+class BrowserError(SafeManipError):
+    """No headless browser could be found or run (to take a screenshot of a replay).
+
+    Attributes:
+        browser: the executable tried (``""`` when none was found).
+    """
+
+    def __init__(self, browser: str, message: str) -> None:
+        super().__init__(f"{browser}: {message}" if browser else message)
+        self.browser = browser

@@ -20,13 +20,15 @@ the stiffness estimate.
 Not imported by ``import safe_manip``; it needs nothing beyond the core (install name
 ``safe-manip[viz]``). Modules: :mod:`~safe_manip.viz.replay` (the scene),
 :mod:`~safe_manip.viz.regions` (stiffness regions along the path),
-:mod:`~safe_manip.viz.html` (the page), :mod:`~safe_manip.viz.browser` (opening it).
+:mod:`~safe_manip.viz.html` (the page), :mod:`~safe_manip.viz.browser` (opening it),
+:mod:`~safe_manip.viz.chromium` (rendering it headless: screenshots and tests).
 """
 
 from __future__ import annotations
 
 from ..exceptions import ReplayError
 from .browser import find_problem, view, write_html
+from .chromium import dump_dom, find_chromium, screenshot
 from .html import THREE_VERSION, render_html, save_html
 from .regions import PathRegions, path_regions
 from .replay import DEFAULT_MAX_FRAMES, Replay, build_replay, frame_ticks
@@ -38,11 +40,14 @@ __all__ = [
     "Replay",
     "ReplayError",
     "build_replay",
+    "dump_dom",
+    "find_chromium",
     "find_problem",
     "frame_ticks",
     "path_regions",
     "render_html",
     "save_html",
+    "screenshot",
     "view",
     "write_html",
 ]
