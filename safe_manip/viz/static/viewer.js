@@ -139,7 +139,8 @@
     var r = arm.radius;
     var armMaterial = standard(ARM_COLOR);
     var jointMaterial = standard(0x4a4f57);
-    var toolMaterial = standard(0x8d99a6);
+    // The tool is see-through: the wrench arrows at its tip often point back along it.
+    var toolMaterial = standard(0x8d99a6, { transparent: true, opacity: 0.45, depthWrite: false });
     var links = arm.links.map(function (link) {
       var mesh = rod(link[2] === "tool" ? toolMaterial : armMaterial, link[2] === "tool" ? 0.45 * r : r);
       scene.add(mesh);
