@@ -532,3 +532,74 @@ def sensor_mismatches(controller: ControllerConfig, sensor: SensorConfig) -> lis
             )
         )
     return problems
+
+
+SPRING_MODELS = ("applied", "tendons")
+COMPENSATIONS = ("inertia", "gravity")
+
+
+def _check_triple(obj: Any, name: str, *, nonnegative: bool = False) -> None:
+    value = getattr(obj, name)
+    if value is None:
+        return
+    try:
+        triple = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgumentError(name, f"must be 3 numbers, got {value!r}") from exc
+    if len(triple) != 3 or not all(math.isfinite(v) for v in triple):
+        raise InvalidArgumentError(name, f"must be 3 finite numbers, got {value!r}")
+    if nonnegative and any(v < 0.0 for v in triple):
+        raise InvalidArgumentError(name, f"must be 3 numbers >= 0, got {value!r}")
+    object.__setattr__(obj, name, triple)
+
+
+@dataclass(frozen=True)
+class DynamicsConfig(_Record):
+    """What a dynamic engine (:mod:`safe_manip.engine`, MuJoCo) simulates beyond the
+    quasi-static loop: the gripper's inertia, the joint servos and how the springs are made.
+
+    The quasi-static engine ignores this record. A problem file's ``[dynamics]`` table sets it.
+
+    Attributes:
+        gripper_mass: m [kg] of the gripper between the F/T sensor and the grasp, >= 0.
+        gripper_com: its centre of mass in the flange (sensor) frame (3,) [m]; ``None``: half
+            way from the flange to the tool frame's origin.
+        gripper_inertia: principal moments about the COM, flange axes (3,) [kg m²]; they must
+            satisfy the triangle inequality (a physical body).
+        servo_frequency: bandwidth f [Hz] of each joint servo: gains kp = M_ii ω², kv =
+            2 ζ M_ii ω with ω = 2π f and M_ii the joint's diagonal inertia at q₀.
+        servo_damping: ζ of the servos (dimensionless, > 0).
+        substeps: physics steps per control tick (timestep dt / substeps).
+        springs: ``"applied"`` (every element's wrench from the project's own
+            :class:`~safe_manip.SpringEnvironment`, applied to the gripper body each physics
+            step) or ``"tendons"`` (line springs as native MuJoCo tendons, other elements
+            applied).
+        compensation: what the F/T compensation in front of ``step()`` removes from the
+            reading: ``"inertia"`` (the gripper's weight and its inertial wrench from the
+            measured joint motion) or ``"gravity"`` (its weight only, what the issue measured).
+    """
+
+    gripper_mass: float = 0.5
+    gripper_com: tuple[float, float, float] | None = None
+    gripper_inertia: tuple[float, float, float] = (6.2e-4, 6.2e-4, 4.0e-4)
+    servo_frequency: float = 50.0
+    servo_damping: float = 1.0
+    substeps: int = 2
+    springs: str = "applied"
+    compensation: str = "inertia"
+
+    def __post_init__(self) -> None:
+        _check_range(self, "gripper_mass", 0.0, math.inf, high_open=True)
+        _check_triple(self, "gripper_com")
+        _check_triple(self, "gripper_inertia", nonnegative=True)
+        a, b, c = self.gripper_inertia
+        if a + b < c * (1 - 1e-9) or b + c < a * (1 - 1e-9) or a + c < b * (1 - 1e-9):
+            raise InvalidArgumentError(
+                "gripper_inertia",
+                f"must satisfy the triangle inequality (a physical body), got {(a, b, c)}",
+            )
+        _check_range(self, "servo_frequency", 0.0, math.inf, low_open=True, high_open=True)
+        _check_range(self, "servo_damping", 0.0, math.inf, low_open=True, high_open=True)
+        _check_integer(self, "substeps", 1)
+        _check_choice(self, "springs", SPRING_MODELS)
+        _check_choice(self, "compensation", COMPENSATIONS)

@@ -1,11 +1,14 @@
 """The closed loop: robot, force sensor and spring environment around one ``SafeManipulator``.
 
-Quasi-static, as the paper assumes: each tick the sensor reads the environment's wrench at the
-current pose, the controller steps, and the joints integrate its velocity for dt (``latency``
-ticks later when a command latency is simulated). The task frame is the object's initial pose,
-FK(q₀). This is the only copy of the loop: :func:`~safe_manip.simulate` records it into an
-``Episode`` and the validation campaign checks it, both as **observers** of the ticks; faults
-are **disturbances** (what the world does to the loop) or wrappers of the controller's parts.
+Each tick the sensor reads the environment's wrench at the current pose, the controller steps,
+and the joints execute its velocity for dt (``latency`` ticks later when a command latency is
+simulated). What happens between ticks is the **engine**'s (:mod:`safe_manip.engine`): the
+quasi-static one by default, as the paper assumes (q ← q + q̇ dt, the reading is the true
+wrench), or MuJoCo's arm dynamics with a wrist F/T sensor. The task frame is the object's
+initial pose, FK(q₀). This is the only copy of the loop: :func:`~safe_manip.simulate` records
+it into an ``Episode`` and the validation campaign checks it, both as **observers** of the
+ticks; faults are **disturbances** (what the world does to the loop) or wrappers of the
+controller's parts.
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ from typing import Any, Protocol
 import numpy as np
 import pinocchio as pin
 
+from .engine import Engine, make_engine
+from .environment import SpringEnvironment
+from .environment.motion import displaced
 from .estimation import StiffnessEstimator
 from .manipulator import SafeManipulator, Status, StepResult
 from .planning.parts import QPConstraint
@@ -29,7 +35,7 @@ from .problems import ManipulationProblem
 from .sensing import ForceSensor
 from .spatial import rotate_screw, rotate_stiffness
 
-__all__ = ["ClosedLoop", "Disturbance", "Observer", "TickRecord"]
+__all__ = ["ClosedLoop", "Disturbance", "MovingAnchors", "Observer", "TickRecord"]
 
 
 @dataclass
@@ -96,10 +102,13 @@ class ClosedLoop:
         latency: ticks after which the joints execute a command (default: the controller's
             declared ``command_latency``; another value tests a wrong declaration).
         disturbances: faults the world injects (:class:`Disturbance`).
+        engine: the physics between ticks (:mod:`safe_manip.engine`): ``"quasi_static"``
+            (default), ``"mujoco"``, or an :class:`~safe_manip.engine.Engine`.
 
     Attributes:
-        robot, manipulator, sensor, environment, task_frame, goal_world, q: the loop's parts
-        and state (``environment`` may be replaced by a disturbance between ticks).
+        robot, manipulator, sensor, environment, task_frame, goal_world, q, engine: the loop's
+        parts and state (``environment`` may be replaced by a disturbance between ticks; the
+        problem's moving anchors are the first disturbance).
     """
 
     def __init__(
@@ -113,6 +122,7 @@ class ClosedLoop:
         seed: int = 0,
         latency: int | None = None,
         disturbances: Sequence[Disturbance] = (),
+        engine: str | Engine = "quasi_static",
     ) -> None:
         self.problem = problem
         self.config = problem.controller if config is None else config
@@ -129,8 +139,10 @@ class ClosedLoop:
         )
         self.sensor = ForceSensor(problem.sensor, seed=seed)
         self.environment = problem.environment
-        self.disturbances = tuple(disturbances)
-        self.q = np.array(problem.q0, dtype=float)
+        moving = (MovingAnchors(),) if problem.anchor_paths else ()
+        self.disturbances = (*moving, *disturbances)
+        self.engine = make_engine(engine)
+        self.q = np.array(self.engine.start(self), dtype=float)
         self.latency = self.config.safety.command_latency if latency is None else latency
         self.n_ticks = max(1, round(problem.duration / self.config.dt))
 
@@ -170,7 +182,7 @@ class ClosedLoop:
                 w_task += state.wrench
                 K_task += state.stiffness
             w_true = rotate_screw(w_task, rotation)
-            measured = self.sensor.measure(w_true)
+            measured = self.sensor.measure(self.engine.reading(self, states, w_true))
             for disturbance in self.disturbances:
                 measured = disturbance.measure(self, k, measured)
             tick_start = time.perf_counter()
@@ -207,10 +219,27 @@ class ClosedLoop:
             if stop_at_goal and result.status is Status.GOAL_REACHED:
                 break
             commands.append(result.qdot)
-            self.q = self.q + commands.popleft() * dt
+            self.q = self.engine.advance(self, commands.popleft(), dt)
         if progress and n < self.n_ticks:
             _progress(self.n_ticks, self.n_ticks, started)
         return n
+
+
+class MovingAnchors:
+    """The problem's anchor paths (``ManipulationProblem.anchor_paths``) as a disturbance: at
+    tick k each moving element is the problem's, displaced by its path at t = k·dt (piecewise
+    constant over a tick). Elements other disturbances added are kept."""
+
+    def before_tick(self, loop: ClosedLoop, k: int) -> None:
+        t = k * loop.config.dt
+        elements = list(loop.environment.elements)
+        original = loop.problem.environment.elements
+        for i, path in loop.problem.anchor_paths.items():
+            elements[i] = displaced(original[i], path.offset(t))
+        loop.environment = SpringEnvironment(elements)
+
+    def measure(self, loop: ClosedLoop, k: int, reading: np.ndarray) -> np.ndarray:
+        return reading
 
 
 def _progress(done: int, total: int, started: float) -> None:

@@ -25,7 +25,14 @@ import pinocchio as pin
 
 from ._validation import as_rotation
 from .arm import Arm
-from .config import GROUPS, RENAMED_FIELDS, ControllerConfig, SensorConfig, sensor_mismatches
+from .config import (
+    GROUPS,
+    RENAMED_FIELDS,
+    ControllerConfig,
+    DynamicsConfig,
+    SensorConfig,
+    sensor_mismatches,
+)
 from .environment import (
     Box,
     Bushing,
@@ -37,6 +44,7 @@ from .environment import (
     RegionLimited,
     SpringEnvironment,
 )
+from .environment.motion import AnchorPath, displaced
 from .exceptions import InvalidArgumentError, InvalidProblemError
 from .robot import Puma560
 from .robots import KNOWN_ROBOTS, RobotSpec
@@ -85,6 +93,10 @@ class ManipulationProblem:
         expect_reachable: the intended outcome, if known: ``True`` if the goal can be reached
             within the wrench limit, ``False`` if the limit must stop the robot short of it
             (the paper's triangle goal B), ``None`` if not stated.
+        dynamics: what a dynamic engine simulates (gripper, servos; :class:`DynamicsConfig`);
+            the quasi-static engine ignores it.
+        anchor_paths: element index → :class:`~safe_manip.environment.motion.AnchorPath`, the
+            elements whose anchors move (empty: a static environment).
 
     Raises:
         InvalidProblemError: If a field has the wrong type or value (``path`` = ``source``,
@@ -103,6 +115,8 @@ class ManipulationProblem:
     description: str = ""
     source: str = _PYTHON_SOURCE
     expect_reachable: bool | None = None
+    dynamics: DynamicsConfig = dataclasses.field(default_factory=DynamicsConfig)
+    anchor_paths: Mapping[int, AnchorPath] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         source = self.source if isinstance(self.source, str) else _PYTHON_SOURCE
@@ -152,6 +166,30 @@ class ManipulationProblem:
         object.__setattr__(self, "duration", float(duration))
         if self.expect_reachable is not None and not isinstance(self.expect_reachable, bool):
             raise fail("expect_reachable", f"must be a bool or None, got {self.expect_reachable!r}")
+        if not isinstance(self.dynamics, DynamicsConfig):
+            raise fail("dynamics", f"must be a DynamicsConfig, got {type(self.dynamics).__name__}")
+        if not isinstance(self.anchor_paths, Mapping):
+            raise fail("anchor_paths", "must be a mapping element index → AnchorPath")
+        n_elements = len(self.environment)
+        for i, path in self.anchor_paths.items():
+            key = f"environment.elements[{i}].anchor_path"
+            if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < n_elements:
+                raise fail("anchor_paths", f"index {i!r} is not an element (0..{n_elements - 1})")
+            if not isinstance(path, AnchorPath):
+                raise fail(key, f"must be an AnchorPath, got {type(path).__name__}")
+            try:
+                displaced(self.environment.elements[i], np.ones(3))
+            except InvalidArgumentError as exc:
+                raise fail(key, str(exc)) from exc
+            declared = self.controller.safety.environment_speed
+            if path.max_speed > declared * (1.0 + 1e-9):
+                raise fail(
+                    key,
+                    f"moves at up to {path.max_speed:.6g} m/s, faster than the declared "
+                    f"controller.safety.environment_speed = {declared:.6g} m/s: declare at least "
+                    "the speed the anchors move at",
+                )
+        object.__setattr__(self, "anchor_paths", dict(self.anchor_paths))
 
     def replace(self, **changes: Any) -> ManipulationProblem:
         """A copy with ``changes`` applied (and validated), as ``dataclasses.replace``."""
@@ -277,6 +315,7 @@ class _Reader:
     def __init__(self, source: str) -> None:
         self.source = source
         self.where = "<document>"  # innermost key being read, for the safety net
+        self.paths: dict[int, AnchorPath] = {}  # anchor paths by element index
 
     def fail(self, key: str, message: str) -> InvalidProblemError:
         return InvalidProblemError(self.source, key, message)
@@ -411,7 +450,7 @@ class _Reader:
             doc,
             "",
             ("name", "duration", "robot", "goal", "environment"),
-            ("description", "expect_reachable", "controller", "sensor"),
+            ("description", "expect_reachable", "controller", "sensor", "dynamics"),
         )
         name = self.string(doc["name"], "name")
         if not name.strip():
@@ -426,6 +465,7 @@ class _Reader:
         sensor = self.config(doc.get("sensor", {}), "sensor", SensorConfig)
         for key, why in sensor_mismatches(controller, sensor):
             raise self.fail(key, why)
+        dynamics = self.config(doc.get("dynamics", {}), "dynamics", DynamicsConfig)
         duration = self.nonnegative(doc["duration"], "duration", "s", positive=True)
         if duration < controller.dt:
             raise self.fail("duration", f"must be >= controller.dt = {controller.dt} s")
@@ -443,6 +483,8 @@ class _Reader:
             description=description,
             source=self.source,
             expect_reachable=expect_reachable,
+            dynamics=dynamics,
+            anchor_paths=self.paths,
         )
 
     def robot(self, value: Any) -> tuple[np.ndarray, pin.SE3 | None, RobotSpec]:
@@ -563,8 +605,32 @@ class _Reader:
                 "environment.elements",
                 "must be a non-empty array of tables ([[environment.elements]])",
             )
-        built = [self.element(e, f"environment.elements[{i}]") for i, e in enumerate(elements)]
+        built = []
+        for i, e in enumerate(elements):
+            key = f"environment.elements[{i}]"
+            if isinstance(e, Mapping) and "anchor_path" in e:
+                self.paths[i] = self.anchor_path(e["anchor_path"], _join(key, "anchor_path"))
+                e = {k: v for k, v in e.items() if k != "anchor_path"}
+            built.append(self.element(e, key))
         return SpringEnvironment(built)
+
+    def anchor_path(self, value: Any, key: str) -> AnchorPath:
+        """``anchor_path = [[t, dx, dy, dz], ...]``: the anchor's displacement [m] (task frame)
+        at times t [s], strictly increasing from >= 0; linear in between, held outside."""
+        self.where = key
+        if not isinstance(value, list) or not value:
+            raise self.fail(
+                key, f"must be a non-empty array of [t, dx, dy, dz] rows [s, m], got {value!r}"
+            )
+        rows = [self.vector(row, f"{key}[{i}]", 4, "s, m, m, m") for i, row in enumerate(value)]
+        times = np.array([row[0] for row in rows])
+        for i in range(len(rows)):
+            if times[i] < 0.0 or (i and times[i] <= times[i - 1]):
+                raise self.fail(
+                    f"{key}[{i}][0]",
+                    f"times must be >= 0 and strictly increasing, got {times[: i + 1].tolist()}",
+                )
+        return AnchorPath(times, np.array([row[1:] for row in rows]))
 
     def element(self, value: Any, key: str) -> Element:
         table = self.table(value, key)

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from .engine import Engine
 from .estimation import stiffness_error
 from .exceptions import InvalidArgumentError, SafeManipError
 from .loop import ClosedLoop, TickRecord
@@ -419,6 +420,7 @@ def simulate(
     record_qp: bool = False,
     stop_at_goal: bool = True,
     latency: int | None = None,
+    engine: str | Engine = "quasi_static",
 ) -> Episode:
     """Run ``problem`` in closed loop (:class:`~safe_manip.loop.ClosedLoop`) and record it.
 
@@ -438,6 +440,9 @@ def simulate(
         stop_at_goal: end the run at the first tick that reports the goal reached.
         latency: ticks after which the simulated joints execute a command (default: the
             controller's declared ``command_latency``; another value tests a wrong declaration).
+        engine: the physics between ticks (:mod:`safe_manip.engine`): ``"quasi_static"`` (the
+            paper's assumption, default) or ``"mujoco"`` (arm dynamics, servos, wrist F/T
+            sensor; ``pip install 'safe-manip[mujoco]'``), or an ``Engine``.
 
     Returns:
         The recorded :class:`Episode`.
@@ -459,7 +464,7 @@ def simulate(
             changes.setdefault(group, {})[key] = value
     if changes:
         config = config.replace(**changes)
-    loop = ClosedLoop(problem, config=config, seed=seed, latency=latency)
+    loop = ClosedLoop(problem, config=config, seed=seed, latency=latency, engine=engine)
     recorder = EpisodeRecorder(record_qp)
     loop.run([recorder], stop_at_goal=stop_at_goal, progress=progress)
     return recorder.episode(loop)
