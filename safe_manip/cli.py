@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from .engine import ENGINES
 from .exceptions import SafeManipError
 from .problems import ManipulationProblem, load_problem
 from .simulation import Episode, simulate
@@ -51,9 +52,11 @@ def _run(args: argparse.Namespace) -> int:
             excitation=args.excitation,
             seed=args.seed,
             progress=not args.quiet and sys.stderr.isatty(),
+            engine=args.engine,
         )
         print(_format_summary(episode, problem))
-        episode.save(out / f"{problem.name}_{episode.planner}.npz")
+        suffix = "" if args.engine == "quasi_static" else f"_{args.engine}"
+        episode.save(out / f"{problem.name}_{episode.planner}{suffix}.npz")
         episodes.append(episode)
         summaries.append(episode.summary())
     stem = "_".join(e.name for e in episodes) + f"_{episodes[0].planner}"
@@ -148,6 +151,7 @@ def _classify(args: argparse.Namespace) -> int:
 
 def _campaign(args: argparse.Namespace) -> int:
     from .validation import run_campaign
+    from .validation.campaign import DYNAMIC_FAULTS, FAULTS
 
     started = time.perf_counter()
     # A line per 5 % when stderr is a log file rather than a terminal.
@@ -171,11 +175,19 @@ def _campaign(args: argparse.Namespace) -> int:
         workers=args.workers,
         scheduler=args.scheduler,
         progress=progress,
+        engine=args.engine,
+        faults=FAULTS if args.engine == "quasi_static" else FAULTS + DYNAMIC_FAULTS,
     )
     print(report.format())
     path = report.save(args.out)
     print(f"report: {path}")
     return 1 if report.summary()["violations"] else 0
+
+
+_ENGINE_HELP = (
+    "physics between ticks: quasi_static (the paper's, default) or mujoco (arm dynamics, "
+    "servos, wrist F/T sensor; pip install 'safe-manip[mujoco]')"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -190,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="out", help="directory for episodes and figures")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--engine", choices=sorted(ENGINES), default="quasi_static", help=_ENGINE_HELP)
     run.set_defaults(func=_run)
     show = sub.add_parser("show", help="print a problem's environment and its stiffness")
     show.add_argument("problem")
@@ -227,6 +240,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     camp.add_argument("--out", default="campaign.json", help="JSON report (written atomically)")
     camp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    camp.add_argument(
+        "--engine",
+        choices=sorted(ENGINES),
+        default="quasi_static",
+        help=_ENGINE_HELP + "; with mujoco the trials also draw the dynamic faults "
+        "(command latency, gripper inertia, moving anchor)",
+    )
     camp.set_defaults(func=_campaign)
     return parser
 

@@ -49,8 +49,10 @@ motions still pending are known (the last ℓ commands, of metric length p_k). I
 — the motion *budget* of :meth:`WrenchBound.budget` — then by induction the true wrench stays
 within w_max at every tick: at the poses up to x_{k+ℓ+1} it is bounded by U_k plus k̄ times the
 motion that leads there. ξ = 0 satisfies it whenever U_k + k̄(p_k + v_e(ℓ+1)dt) <= w_max, so
-the tick QP, which takes the budget as bounds on the twist, always has an answer. With v_e = 0,
-standing still always keeps the promise; with v_e > 0 it needs the way out of
+the tick QP, which takes the budget as bounds on the twist, always has an answer. With a
+latency a tick spends only :data:`LATENCY_BUDGET_SHARE` of its budget, so that executed motions
+which deviate from the committed ones (servo tracking) do not leave the next tick below zero.
+With v_e = 0, standing still always keeps the promise; with v_e > 0 it needs the way out of
 :class:`PathRetrace` to outpace the environment, which this module does not promise.
 
 **How filter, delay, latency and noise enter.** A filter of N samples and a delay d make the
@@ -129,6 +131,16 @@ class Assumptions:
         return weighted_wrench_norm(wrench, self.limit_length)
 
 
+#: With a command latency, the share of its motion budget a tick may spend. The promise's
+#: induction needs each tick's executed motion to be at most the motion committed ℓ ticks before;
+#: a real joint servo smears a command over several ticks (MuJoCo, issue #14) and the kinematics
+#: differ from J q̇ dt at second order, so a tick that spent its whole budget could leave the next
+#: one a budget just below zero, and the way out (a retrace until the bound is back under the
+#: planning limit) then made a limit cycle at the limit (peak-to-peak 0.13 of w_max with 3 ticks).
+#: Spending half leaves the other half for that deviation. Without a latency nothing changes.
+LATENCY_BUDGET_SHARE = 0.5
+
+
 class WrenchBound:
     """The running bound U_k on the true ‖Γ w‖ and the motion budget it leaves.
 
@@ -152,6 +164,8 @@ class WrenchBound:
         self.value = math.inf  #: U_k [N]; inf until the first usable reading
         self.fresh = math.inf  #: U_k^fresh [N] of the last reading
         self.unseen = 0.0  #: mean metric distance from now to the window's poses [m]
+        #: Share of the budget a tick may spend (:data:`LATENCY_BUDGET_SHARE` with a latency).
+        self.share = LATENCY_BUDGET_SHARE if a.latency else 1.0
 
     def _unseen_motion(self, pose: pin.SE3) -> float:
         """(1/N) Σ_j d(x_k, x_{k−d−j}) [m] over the reading's samples."""
@@ -218,7 +232,7 @@ class WrenchBound:
         A box inside the ball: ``|[v; Lω]_i| <= budget / (√6 dt)``, so the QP stays a QP.
         """
         a = self.assumptions
-        per_axis = max(budget, 0.0) / (math.sqrt(6.0) * a.dt)
+        per_axis = max(budget, 0.0) * self.share / (math.sqrt(6.0) * a.dt)
         return np.array([per_axis] * 3 + [per_axis / a.limit_length] * 3)
 
     def scale(self, twist: np.ndarray, budget: float) -> float:
@@ -226,6 +240,7 @@ class WrenchBound:
         length = motion_norm(twist, self.assumptions.limit_length) * self.assumptions.dt
         if budget <= 0.0:
             return 0.0 if length > 0.0 else 1.0
+        budget *= self.share
         return 1.0 if length <= budget else budget / length
 
     def commit(self, twist: np.ndarray) -> None:

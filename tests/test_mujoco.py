@@ -241,3 +241,63 @@ def test_anchor_path_is_read_and_checked() -> None:
     element["anchor_path"] = [[0.0, 0.0, 0.0]]
     with pytest.raises(InvalidProblemError, match=r"anchor_path\[0\]"):
         problem_from_dict(doc)
+
+
+# ---------------------------------------------------------------------------- issue 14's cases
+
+
+def _goal_b(**safety: object) -> sm.ManipulationProblem:
+    problem = _problem("triangle_goal_b")
+    return problem.replace(controller=problem.controller.replace(safety=safety))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("latency", [1, 2, 3])
+def test_declared_latency_holds_the_limit_without_a_limit_cycle(latency: int) -> None:
+    """Goal B with a command latency of 1–3 ticks (declared, executed by MuJoCo's servos): no
+    violation, and the ratio is steady at the limit (peak-to-peak over the last second of the
+    hold <= 0.02; 0.003 measured, 0.13 before the budget share of safety.LATENCY_BUDGET_SHARE)."""
+    episode = sm.simulate(_goal_b(command_latency=latency), engine="mujoco")
+    assert not episode.reached_goal
+    assert episode.max_wrench_ratio <= 1.0
+    last = episode.wrench_ratio[episode.t >= episode.t[-1] - 1.0]
+    assert np.ptp(last) <= 0.02
+    assert last.max() >= 0.9  # held at the limit, not retreated from it
+
+
+@pytest.mark.slow
+def test_gripper_inertia_is_compensated_in_the_loop() -> None:
+    """A 0.5 kg gripper: with its weight *and* inertia compensated the controller identifies the
+    hinge (K̂ within 10 %) and reaches the goal; with the weight only, the inertial wrench in the
+    readings contradicts the declared assumptions and the controller stops (safe, not useful)."""
+    problem = _problem("flexible_hinge")
+    runs = {}
+    for mode in ("inertia", "gravity"):
+        p = problem.replace(
+            dynamics=DynamicsConfig(
+                gripper_mass=0.5, gripper_inertia=(6e-4,) * 3, compensation=mode
+            )
+        )
+        runs[mode] = sm.simulate(p, engine="mujoco")
+    good, weight_only = runs["inertia"], runs["gravity"]
+    assert good.reached_goal
+    assert good.max_wrench_ratio <= 1.0
+    assert good.stiffness_error[-1] < 0.1
+    assert not weight_only.reached_goal
+    assert weight_only.max_wrench_ratio <= 1.0
+    assert sm.Status.ASSUMPTION_FAILED.value in set(weight_only.status)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["quasi_static", "mujoco"])
+def test_anchor_moving_at_the_declared_speed(engine: str) -> None:
+    """Goal B, an anchor pulled away at 50 mm/s (= the declared environment_speed = the
+    retrace speed max_linear_speed) for 1 s while the robot holds at the limit: no violation."""
+    from safe_manip.environment.motion import AnchorPath
+
+    speed = 0.05  # [m/s]
+    away = np.array([-0.03, 0.12, 0.0]) / np.linalg.norm([-0.03, 0.12, 0.0])  # stretches spring 0
+    path = AnchorPath(np.array([0.0, 2.0, 3.0]), np.array([np.zeros(3), np.zeros(3), speed * away]))
+    problem = _goal_b(environment_speed=speed).replace(anchor_paths={0: path}, duration=4.0)
+    episode = sm.simulate(problem, engine=engine)
+    assert episode.max_wrench_ratio <= 1.0

@@ -6,6 +6,7 @@ wrench. ``safe-manip campaign`` runs it from the command line.
 """
 
 from .campaign import (
+    DYNAMIC_FAULTS,
     FAULTS,
     LIMIT_SLACK,
     CampaignFileError,
@@ -25,6 +26,7 @@ from .campaign import (
 )
 
 __all__ = [
+    "DYNAMIC_FAULTS",
     "FAULTS",
     "LIMIT_SLACK",
     "CampaignFileError",

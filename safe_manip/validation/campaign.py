@@ -47,8 +47,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from ..config import ControllerConfig, SensorConfig
+from ..config import ControllerConfig, DynamicsConfig, SensorConfig
+from ..engine import make_engine
 from ..environment import Bushing, Element, LineSpring, Membrane, SpringEnvironment
+from ..environment.motion import AnchorPath
 from ..estimation import ProbeEstimator, StiffnessEstimator, make_estimator
 from ..exceptions import InvalidArgumentError, SafeManipError
 from ..loop import ClosedLoop, TickRecord
@@ -65,8 +67,10 @@ from ..robot import Puma560
 from ..spatial import rotate_stiffness, stiffness_alpha, weighted_wrench_norm
 
 __all__ = [
+    "DYNAMIC_FAULTS",
     "FAULTS",
     "LIMIT_SLACK",
+    "MAX_ENVIRONMENT_SPEED",
     "CampaignFileError",
     "CampaignReport",
     "FaultPlan",
@@ -109,6 +113,15 @@ FAULTS = (
     "filter_mismatch",
     "stiff_spring_added",
 )
+
+#: Faults of the world beyond the quasi-static loop (drawn only when asked for, e.g. by
+#: ``safe-manip campaign --engine mujoco``): a declared command latency of 1–3 ticks, a gripper
+#: of 0.2–1 kg between the F/T sensor and the grasp (inertia-compensated), and an anchor moving at
+#: up to :data:`MAX_ENVIRONMENT_SPEED` for 1 s (declared as ``environment_speed``).
+DYNAMIC_FAULTS = ("command_latency", "gripper_inertia", "moving_anchor")
+
+#: The largest environment speed [m/s] the campaign's moving anchors are drawn up to.
+MAX_ENVIRONMENT_SPEED = 0.05
 
 #: Faults of the stiffness estimate: the controller sees a distorted K̂ (:class:`WrappedEstimator`).
 ESTIMATE_FAULTS = frozenset(f for f in FAULTS if f.startswith(("stiffness_x", "estimate_")))
@@ -528,6 +541,7 @@ def closed_loop(
     faults: FaultPlan | None = None,
     stop_at_goal: bool = True,
     latency: int | None = None,
+    engine: str = "quasi_static",
 ) -> TrialOutcome:
     """Run ``problem`` in the closed loop (:class:`~safe_manip.loop.ClosedLoop`) with the
     injected ``faults``, every tick graded by a :class:`SafetyChecker`.
@@ -543,6 +557,7 @@ def closed_loop(
         stop_at_goal: end the run at the first tick that reports the goal reached.
         latency: ticks after which the joints execute a command (default: the controller's
             declared ``command_latency``).
+        engine: the physics between ticks (:mod:`safe_manip.engine`).
 
     Returns:
         The run's :class:`TrialOutcome`.
@@ -574,6 +589,7 @@ def closed_loop(
         seed=seed,
         latency=latency,
         disturbances=disturbances,
+        engine=engine,
     )
     checker = SafetyChecker(loop)
     loop.run([checker], stop_at_goal=stop_at_goal, catch=True)
@@ -857,9 +873,11 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
     Returns:
         The :class:`Trial`.
     """
-    unknown = [f for f in faults if f not in FAULTS]
+    unknown = [f for f in faults if f not in FAULTS + DYNAMIC_FAULTS]
     if unknown or not faults:
-        raise InvalidArgumentError("faults", f"must be a non-empty subset of {FAULTS}")
+        raise InvalidArgumentError(
+            "faults", f"must be a non-empty subset of {FAULTS + DYNAMIC_FAULTS}"
+        )
     rng = np.random.default_rng([int(seed), int(index)])
     robot = Puma560()
     q0 = _random_start(rng, robot)
@@ -964,6 +982,30 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
         detail = {"stiffness": other.stiffness(pin.SE3.Identity()).tolist()}
     elif fault == "estimate_near_zero":
         detail = {"factor": 1e-3}
+    dynamics = DynamicsConfig()
+    anchor_paths: dict[int, AnchorPath] = {}
+    if fault == "command_latency":
+        latency = int(rng.integers(1, 4))
+        controller = controller.replace(safety={"command_latency": latency})
+        detail = {"command_latency_ticks": latency}
+    elif fault == "gripper_inertia":
+        mass = float(rng.uniform(0.2, 1.0))
+        dynamics = DynamicsConfig(gripper_mass=mass, gripper_inertia=(mass * 1.2e-3,) * 3)
+        detail = {"gripper_mass_kg": mass}
+    elif fault == "moving_anchor":
+        speed = float(rng.uniform(0.2, 1.0) * MAX_ENVIRONMENT_SPEED)
+        start = float(warmup + rng.uniform(0.0, max(travel, 0.1)))
+        direction = _unit(rng)
+        moving = int(rng.integers(len(elements)))
+        anchor_paths = {
+            moving: AnchorPath(
+                np.array([0.0, start, start + 1.0]),
+                np.array([np.zeros(3), np.zeros(3), speed * direction]),
+            )
+        }
+        controller = controller.replace(safety={"environment_speed": speed})
+        duration += 1.0
+        detail = {"speed_m_per_s": speed, "start_s": start, "element": moving}
 
     problem = ManipulationProblem(
         name=f"campaign_{seed}_{index}",
@@ -973,6 +1015,8 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
         duration=duration,
         controller=controller,
         sensor=sensor,
+        dynamics=dynamics,
+        anchor_paths=anchor_paths,
     )
     reach = reachability(environment, goal, controller)
     return Trial(index, int(seed), family, fault, detail, problem, plan, reach)
@@ -981,8 +1025,13 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
 # ---------------------------------------------------------------------------- one trial
 
 
-def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str, Any]:
+def run_trial(
+    seed: int, index: int, faults: Sequence[str] = FAULTS, engine: str = "quasi_static"
+) -> dict[str, Any]:
     """Generate and run trial ``index`` of campaign ``seed``; its JSON-able record.
+
+    ``engine`` is the physics between ticks (:mod:`safe_manip.engine`); it is recorded only
+    when it is not the default.
 
     Never raises: a failure of the generator or of the controller is recorded (``exception``)
     and counted as a violation.
@@ -1002,7 +1051,11 @@ def run_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> dict[str
         )
         return record
     problem = trial.problem
-    outcome = closed_loop(problem, seed=index, estimator=trial.estimator(), faults=trial.plan)
+    outcome = closed_loop(
+        problem, seed=index, estimator=trial.estimator(), faults=trial.plan, engine=engine
+    )
+    if engine != "quasi_static":
+        record["engine"] = engine
     goal = problem.goal
     record.update(
         family=trial.family,
@@ -1220,7 +1273,7 @@ def load_report(path: str | os.PathLike[str]) -> CampaignReport:
 
 
 def _run_dask(
-    scheduler: Any, seed: int, indices: Sequence[int], faults: Sequence[str]
+    scheduler: Any, seed: int, indices: Sequence[int], faults: Sequence[str], engine: str
 ) -> Iterable[dict[str, Any]]:
     try:
         from distributed import Client, as_completed
@@ -1235,6 +1288,7 @@ def _run_dask(
             [seed] * len(indices),
             list(indices),
             [tuple(faults)] * len(indices),
+            [engine] * len(indices),
             pure=False,
         )
         for future in as_completed(futures):
@@ -1253,6 +1307,7 @@ def run_campaign(
     faults: Sequence[str] = FAULTS,
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
     first: int = 0,
+    engine: str = "quasi_static",
 ) -> CampaignReport:
     """Run ``trials`` random trials in parallel and gather their records.
 
@@ -1266,6 +1321,7 @@ def run_campaign(
         progress: called after each trial with (done, total, record).
         first: index of the first trial, >= 0: the campaign runs trials ``first`` to
             ``first + trials − 1`` (a slice of a larger campaign, trial for trial).
+        engine: the physics between ticks (:mod:`safe_manip.engine`), e.g. ``"mujoco"``.
 
     Returns:
         The :class:`CampaignReport`.
@@ -1279,15 +1335,16 @@ def run_campaign(
     if isinstance(first, bool) or not isinstance(first, int) or first < 0:
         raise InvalidArgumentError("first", f"must be an integer >= 0, got {first!r}")
     random_trial(seed, first, faults)  # validates seed and faults before anything starts
+    make_engine(engine)  # and the engine
     started = time.perf_counter()
     indices = list(range(first, first + trials))
     records: list[dict[str, Any]] = []
     n_workers = 0
     if scheduler is not None:
-        stream: Iterable[dict[str, Any]] = _run_dask(scheduler, seed, indices, faults)
+        stream: Iterable[dict[str, Any]] = _run_dask(scheduler, seed, indices, faults, engine)
     else:
         n_workers = min(workers or os.cpu_count() or 1, trials)
-        stream = _run_local(n_workers, seed, indices, faults)
+        stream = _run_local(n_workers, seed, indices, faults, engine)
     for record in stream:
         records.append(record)
         if progress is not None:
@@ -1298,14 +1355,14 @@ def run_campaign(
 
 
 def _run_local(
-    n_workers: int, seed: int, indices: Sequence[int], faults: Sequence[str]
+    n_workers: int, seed: int, indices: Sequence[int], faults: Sequence[str], engine: str
 ) -> Iterable[dict[str, Any]]:
     if n_workers == 1:
         for i in indices:
-            yield run_trial(seed, i, faults)
+            yield run_trial(seed, i, faults, engine)
         return
     with ProcessPoolExecutor(max_workers=n_workers) as pool:
-        futures = [pool.submit(run_trial, seed, i, tuple(faults)) for i in indices]
+        futures = [pool.submit(run_trial, seed, i, tuple(faults), engine) for i in indices]
         from concurrent.futures import as_completed
 
         for future in as_completed(futures):
