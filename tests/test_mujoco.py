@@ -301,3 +301,37 @@ def test_anchor_moving_at_the_declared_speed(engine: str) -> None:
     problem = _goal_b(environment_speed=speed).replace(anchor_paths={0: path}, duration=4.0)
     episode = sm.simulate(problem, engine=engine)
     assert episode.max_wrench_ratio <= 1.0
+
+
+def test_cli_run_with_the_mujoco_engine(tmp_path: Path) -> None:
+    from safe_manip.cli import main
+
+    out = tmp_path / "out"
+    assert (
+        main(
+            [
+                "run",
+                str(PROBLEMS / "line_spring.toml"),
+                "--engine",
+                "mujoco",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    episode = sm.Episode.load(out / "line_spring_qp_mujoco.npz")
+    assert episode.max_wrench_ratio <= 1.0
+    with pytest.raises(SystemExit):
+        main(["run", str(PROBLEMS / "line_spring.toml"), "--engine", "warp"])
+
+
+def test_campaign_trial_in_mujoco() -> None:
+    from safe_manip.validation.campaign import run_trial
+
+    record = run_trial(0, 1, ("command_latency",), "mujoco")
+    assert record["engine"] == "mujoco"
+    assert record["fault"] == "command_latency"
+    assert record["violation_counts"] == {}
+    assert not record["exception"]
