@@ -25,7 +25,15 @@ from .planning.parts import QPConstraint, task_weights
 from .planning.planner import PLANNERS, Plan, Planner, PlanRequest, QPPlanner
 from .planning.qp import DEFAULT_ALPHA
 from .planning.solvers import SolveStatus, TickSolver, make_tick_solver
-from .safety import Assumption, AssumptionMonitor, Assumptions, LagCheck, PathRetrace, WrenchBound
+from .safety import (
+    Assumption,
+    AssumptionMonitor,
+    Assumptions,
+    LagCheck,
+    PathRetrace,
+    WrenchBound,
+    yield_twist,
+)
 from .spatial import pose_error, stiffness_alpha, symmetric_psd_part, weighted_wrench_norm
 
 #: Joint angles beyond this [rad] cannot come from an encoder: the measurement is bad.
@@ -322,9 +330,13 @@ class SafeManipulator:
         return qdot, achieved, scale
 
     def _retrace(self, tick: _Tick, status: Status, why: str) -> StepResult:
-        """The model-free way out: back along the recorded path (:class:`PathRetrace`)."""
+        """The model-free way out: back along the recorded path (:class:`PathRetrace`), or, in an
+        environment declared to move by itself, along the measured wrench (:func:`yield_twist`)."""
         c = self.config
-        twist = self.trail.twist(tick.pose, c.planning.max_linear_speed, c.dt)
+        if c.safety.environment_speed > 0.0:
+            twist = yield_twist(tick.reading, c.planning.max_linear_speed, c.safety.limit_length)
+        else:
+            twist = self.trail.twist(tick.pose, c.planning.max_linear_speed, c.dt)
         info: dict[str, Any] = {"alpha": self.alpha, **self._ratios(self._last_reading)}
         if twist is None:
             return self._hold(

@@ -141,6 +141,35 @@ class Assumptions:
 LATENCY_BUDGET_SHARE = 0.5
 
 
+def yield_twist(wrench: np.ndarray, speed: float, limit_length: float) -> np.ndarray | None:
+    r"""The way out of an environment that moves by itself: give way along the measured wrench.
+
+    Retracing the recorded path (:class:`PathRetrace`) relies on the wrench being a function of
+    the pose, which a moving anchor breaks: the recorded poses are no longer within the limit.
+    Moving along the wrench the environment exerts lowers its elastic energy whatever its
+    stiffness, dE = −wᵀ ξ dt < 0, and follows a moving anchor; no K̂ is needed. In the limit's
+    metric the steepest such motion is D ξ ∝ Γ w:
+
+    .. math::
+        \xi = \frac{s}{\|\Gamma w\|} \,[f;\ m / L^2],
+
+    at the metric speed s [m/s] (the planner's ``max_linear_speed``).
+
+    Args:
+        wrench: the reading w = [f; m] (6,) [N, N·m], world axes about the gripper point.
+        speed: s [m/s].
+        limit_length: L [m].
+
+    Returns:
+        The twist (6,) [m/s, rad/s], or ``None`` if the reading is zero or not finite.
+    """
+    w = np.asarray(wrench, dtype=float)
+    norm = float(np.linalg.norm(np.concatenate([w[:3], w[3:] / limit_length])))
+    if not (math.isfinite(norm) and norm > 0.0):
+        return None
+    return speed / norm * np.concatenate([w[:3], w[3:] / limit_length**2])
+
+
 class WrenchBound:
     """The running bound U_k on the true ‖Γ w‖ and the motion budget it leaves.
 
