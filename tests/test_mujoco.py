@@ -335,3 +335,15 @@ def test_campaign_trial_in_mujoco() -> None:
     assert record["fault"] == "command_latency"
     assert record["violation_counts"] == {}
     assert not record["exception"]
+
+
+@pytest.mark.slow
+def test_campaign_moving_anchor_trial_gives_way() -> None:
+    """Campaign seed 14, trial 38: a guide's anchor moving at 17 mm/s. Retracing the recorded
+    path reached 2.43 w_max; giving way along the measured wrench keeps the limit."""
+    from safe_manip.validation.campaign import DYNAMIC_FAULTS, FAULTS, run_trial
+
+    record = run_trial(14, 38, FAULTS + DYNAMIC_FAULTS, "mujoco")
+    assert record["fault"] == "moving_anchor"
+    assert record["violation_counts"] == {}
+    assert record["max_wrench_ratio"] <= 1.0

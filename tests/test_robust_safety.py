@@ -448,3 +448,20 @@ def test_a_declared_command_latency_keeps_the_limit(latency):
         controller=problem.controller.replace(safety={"command_latency": latency})
     )
     _check(closed_loop(problem))
+
+
+def test_yield_twist_gives_way_along_the_wrench() -> None:
+    """The way out of a moving environment lowers the elastic energy for any wrench,
+    dE = −wᵀ ξ dt < 0, at the requested metric speed, and is None for a zero reading."""
+    from safe_manip.safety import yield_twist
+
+    rng = np.random.default_rng(5)
+    length = 0.1  # [m]
+    for _ in range(100):
+        w = rng.normal(size=6) * [10.0, 10.0, 10.0, 0.5, 0.5, 0.5]
+        xi = yield_twist(w, 0.05, length)
+        assert xi is not None
+        assert float(w @ xi) > 0.0  # the environment does positive work: its energy drops
+        metric_speed = np.linalg.norm(np.concatenate([xi[:3], length * xi[3:]]))
+        assert metric_speed == pytest.approx(0.05)
+    assert yield_twist(np.zeros(6), 0.05, length) is None
