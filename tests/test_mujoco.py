@@ -347,3 +347,37 @@ def test_campaign_moving_anchor_trial_gives_way() -> None:
     assert record["fault"] == "moving_anchor"
     assert record["violation_counts"] == {}
     assert record["max_wrench_ratio"] <= 1.0
+
+
+@pytest.mark.parametrize("springs", ["applied", "tendons"])
+def test_compensated_reading_is_the_environment_wrench(springs: str) -> None:
+    """At a displaced pose with the servos pulling back, the compensated wrist reading is the
+    environment's wrench on the gripper, whichever way the springs are made (1e-6 N: exact
+    dynamics, exact joint motion)."""
+    problem = _problem("triangle_goal_b").replace(dynamics=DynamicsConfig(springs=springs))
+    loop = ClosedLoop(problem, engine="mujoco")
+    engine = loop.engine
+    assert isinstance(engine, MuJoCoEngine)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        q = problem.q0 + rng.normal(scale=0.02, size=6)
+        engine.data.qpos[:] = q
+        engine.data.qvel[:] = rng.normal(scale=0.05, size=6)
+        pose = loop.task_frame.actInv(loop.robot.fk(q))
+        states = loop.environment.states(pose)
+        w_env = sm.spatial.rotate_screw(problem.environment.wrench(pose), loop.task_frame.rotation)
+        assert np.linalg.norm(w_env[:3]) > 1.0  # [N]: the springs are loaded
+        assert np.allclose(engine.reading(loop, states, w_env), w_env, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_tendons_in_the_loop_match_the_applied_springs() -> None:
+    """Goal B with the springs as MuJoCo tendons: the outcome and peak ratio of the applied
+    springs (within 0.012)."""
+    problem = _problem("triangle_goal_b")
+    applied = sm.simulate(problem, engine="mujoco")
+    tendons = sm.simulate(
+        problem.replace(dynamics=DynamicsConfig(springs="tendons")), engine="mujoco"
+    )
+    assert tendons.reached_goal == applied.reached_goal
+    assert abs(tendons.max_wrench_ratio - applied.max_wrench_ratio) <= 0.012

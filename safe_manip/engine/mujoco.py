@@ -22,9 +22,10 @@ reference q_ref = q₀ + ∫ q̇ dt, the path the quasi-static loop would follow
 physics step its wrench at the gripper's current pose is applied to the gripper body
 (``xfrc_applied``, moved from the tool point to the body's COM), so every element kind works.
 With ``springs = "tendons"`` the plain line springs are native MuJoCo spatial tendons between a
-(mocap) anchor body and a site on the gripper. MuJoCo applies tendon forces in joint space, so
-its wrist sensor does not see them; the engine adds each tendon's force at its attachment to the
-reading, which is what a sensor between flange and object would measure.
+(mocap) anchor body and a site on the gripper. Whether MuJoCo's wrist sensor sees a tendon's
+force (it acts in joint space) is probed once at the start, with the tendons' stiffness on and
+off at a stretched pose (MuJoCo 4 does); if it does not, the engine adds each tendon's force at
+its attachment to the reading, which is what a sensor between flange and object measures.
 
 **Moving anchors** (``anchor_path`` in a problem file) move with the environment the loop holds
 each tick; as tendons their anchors are mocap bodies.
@@ -291,6 +292,7 @@ class MuJoCoEngine:
             for i in self._tendons
         ]
         self._tendon_set = set(self._tendons)
+        self._add_tendons = bool(self._tendons) and not self._sensor_sees_tendons(problem.q0)
         inertia = gripper_inertia(
             dyn.gripper_mass, _gripper_com(loop.robot, dyn), dyn.gripper_inertia
         )
@@ -351,7 +353,27 @@ class MuJoCoEngine:
         wrench = self.compensation.environment_wrench(
             q, self.qdot, self.qddot, self.sensor_wrench()
         )
-        return wrench + self.tendon_wrench()
+        return wrench + self.tendon_wrench() if self._add_tendons else wrench
+
+    def _sensor_sees_tendons(self, q0: Any) -> bool:
+        """Whether the wrist sensor's reading includes the tendons' forces (MuJoCo's semantics
+        of tendon forces in sensors have changed across versions): stretch them by moving their
+        anchors 10 mm, read the sensor with their stiffness on and off, restore everything."""
+        m, d = self.model, self.data
+        stiffness = np.array(m.tendon_stiffness)
+        mocap = np.array(d.mocap_pos)
+        d.qpos[:] = q0
+        d.qvel[:] = 0.0
+        d.mocap_pos[:] = mocap + 0.01
+        mujoco.mj_forward(m, d)
+        on = self.sensor_wrench()
+        m.tendon_stiffness[:] = 0.0
+        mujoco.mj_forward(m, d)
+        off = self.sensor_wrench()
+        m.tendon_stiffness[:] = stiffness
+        d.mocap_pos[:] = mocap
+        mujoco.mj_forward(m, d)
+        return bool(np.linalg.norm(on - off) > 1e-6)
 
     def tendon_wrench(self) -> np.ndarray:
         """The tendons' wrench on the gripper (6,), world axes about the tool point (zero
