@@ -43,7 +43,7 @@ import numpy as np
 import safe_manip as sm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_step  # noqa: E402  (the recording and the machine info)
+import bench_step
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "bench_tick.json"
@@ -238,7 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     for runner in runners:  # warm every path (JIT, workspaces) on a few ticks, not timed
         for k in range(first, first + 20):
             runner.tick(k)
-    print(f"timing {len(ticks)} ticks x {len(runners)} in {args.blocks} blocks ...", file=sys.stderr)
+    print(
+        f"timing {len(ticks)} ticks x {len(runners)} in {args.blocks} blocks ...", file=sys.stderr
+    )
     timed = run_blocks(runners, ticks, args.blocks)
     results = {
         "problem": problem.name,
