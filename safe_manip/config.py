@@ -391,55 +391,10 @@ class ControllerConfig:
             ) from exc
 
 
-#: Where each field of the earlier flat ControllerConfig lives now (``group.field``).
-RENAMED_FIELDS: dict[str, str] = {
-    **{
-        name: f"safety.{name}"
-        for name in (
-            "w_max",
-            "limit_length",
-            "stiffness_bound",
-            "noise_bound",
-            "sensor_filter_window",
-            "sensor_delay",
-            "command_latency",
-            "environment_speed",
-            "lag_check",
-        )
-    },
-    **{
-        name: f"planning.{name}"
-        for name in (
-            "planner",
-            "solver",
-            "fast_path",
-            "safety_margin",
-            "barrier_gamma",
-            "kappa",
-            "task_gain",
-            "max_linear_speed",
-            "max_angular_speed",
-            "regularization",
-            "wrench_trust_region",
-            "slack_weight",
-            "barrier_rho",
-            "goal_tolerance",
-        )
-    },
+#: Fields of the earlier flat ControllerConfig that were renamed inside their component.
+_RENAMED_IN_GROUP = {
     "planning_metric": "planning.metric",
     "planning_filter_window": "planning.filter_window",
-    **{
-        name: f"estimator.{name}"
-        for name in (
-            "forgetting",
-            "change_threshold",
-            "explore_speed",
-            "probe_amplitude",
-            "probe_rotation",
-            "probe_duration",
-            "classify_period",
-        )
-    },
     "estimator_projection": "estimator.projection",
     "estimator_lag": "estimator.lag",
     "estimator_warmup": "estimator.warmup",
@@ -448,7 +403,20 @@ RENAMED_FIELDS: dict[str, str] = {
     "excitation_amplitude": "excitation.amplitude",
     "excitation_rotation": "excitation.rotation",
     "excitation_floor": "excitation.floor",
-    **{name: f"guard.{name}" for name in ("max_wrench_jump", "sensor_range", "raise_on_bad_input")},
+}
+_NEW_NAMES = {new.split(".")[1] for new in _RENAMED_IN_GROUP.values()} | {"kind"}
+
+#: Where each field of the earlier flat ControllerConfig lives now (``group.field``): the
+#: component's field of the same name, or the renamed one. (``estimator`` and ``excitation``,
+#: once the kinds, are now the components: their kind is ``estimator.kind``, ``excitation.kind``.)
+RENAMED_FIELDS: dict[str, str] = {
+    **{
+        f.name: f"{group}.{f.name}"
+        for group, cls in GROUPS.items()
+        for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        if f.name not in _NEW_NAMES
+    },
+    **_RENAMED_IN_GROUP,
 }
 
 

@@ -149,41 +149,21 @@ class QPPlanner:
         With only the default parts and ``compiled``, the fused compiled kernel builds it
         (:func:`~safe_manip.planning.qp.build_default_qp`); otherwise the parts do.
         """
+        tick = (r.pose, r.goal, r.wrench, r.stiffness, r.config)
+        inputs = {
+            "alpha": r.alpha,
+            "stiffness_psd": r.stiffness_psd,
+            "excitation": r.excitation,
+            "speed_scale": r.speed_scale,
+            "twist_limit": r.twist_limit,
+            "robot": r.robot,
+            "q": r.q,
+            "jacobian": r.jacobian,
+        }
         if self.compiled and r.robot is not None and r.q is not None and r.jacobian is not None:
-            return build_default_qp(
-                r.pose,
-                r.goal,
-                r.wrench,
-                r.stiffness,
-                r.config,
-                r.alpha,
-                r.stiffness_psd,
-                r.excitation,
-                r.speed_scale,
-                r.twist_limit,
-                robot=r.robot,
-                q=r.q,
-                jacobian=r.jacobian,
-                error=r.pose_error,
-            )
+            return build_default_qp(*tick, **inputs, error=r.pose_error)
         parts = (*default_constraints(r.robot is not None), *self.extra_constraints)
-        return build_qp(
-            r.pose,
-            r.goal,
-            r.wrench,
-            r.stiffness,
-            r.config,
-            alpha=r.alpha,
-            stiffness_psd=r.stiffness_psd,
-            excitation=r.excitation,
-            speed_scale=r.speed_scale,
-            twist_limit=r.twist_limit,
-            robot=r.robot,
-            q=r.q,
-            jacobian=r.jacobian,
-            constraints=parts,
-            objectives=self.objectives,
-        )
+        return build_qp(*tick, **inputs, constraints=parts, objectives=self.objectives)
 
     def plan(self, request: PlanRequest) -> Plan:
         tick = self.build(request)
