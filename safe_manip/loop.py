@@ -176,7 +176,7 @@ class ClosedLoop:
                 disturbance.before_tick(self, k)
             pose_world = self.robot.fk(self.q)
             pose_task = self.task_frame.actInv(pose_world)
-            states = self.environment.states(pose_task)
+            states = self.environment.states(pose_task, check=False)  # FK: a valid pose
             w_task, K_task = np.zeros(6), np.zeros((6, 6))
             for state in states:
                 w_task += state.wrench

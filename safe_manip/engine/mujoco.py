@@ -325,7 +325,7 @@ class MuJoCoEngine:
         for _ in range(self.dynamics.substeps):
             mujoco.mj_step1(m, d)
             pose = self._task_frame.actInv(self.tool_pose())
-            states = loop.environment.states(pose)
+            states = loop.environment.states(pose, check=False)
             self._apply(self._applied_wrench(loop, states))
             self._q_ref = self._q_ref + qdot * h
             self._set_ctrl(qdot)

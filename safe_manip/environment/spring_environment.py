@@ -45,9 +45,14 @@ class SpringEnvironment:
     def __len__(self) -> int:
         return len(self.elements)
 
-    def states(self, pose: pin.SE3) -> list[ElementState]:
-        """Each element's wrench, stiffness, energy and force at ``pose``."""
-        as_se3(pose, "pose")
+    def states(self, pose: pin.SE3, *, check: bool = True) -> list[ElementState]:
+        """Each element's wrench, stiffness, energy and force at ``pose``.
+
+        ``check=False`` skips the validation of ``pose``: for a caller whose poses are valid by
+        construction (the closed loop's, from forward kinematics), once per tick.
+        """
+        if check:
+            as_se3(pose, "pose")
         springs = iter(line_spring_states(self._springs, pose) if self._springs else ())
         return [
             next(springs) if batched else element.state(pose)
