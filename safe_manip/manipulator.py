@@ -251,7 +251,7 @@ class SafeManipulator:
     def _alpha(self, K: np.ndarray, wrench: np.ndarray) -> float:
         """α of the estimate (Eq. 8), for the objective's weights.
 
-        With ``planning_metric="paper"`` α̂ is also the planning limit's metric, which must not
+        With ``planning.metric = "paper"`` α̂ is also the planning limit's metric, which must not
         jump: a 22 % drop of α̂ in 10 ticks raises ‖Γ₆ w‖ of an unchanged wrench by ~10 %, faster
         than any tick can follow. α then moves freely only while the measured ``wrench`` stays
         within the planning limit (or no further beyond it) under the new α, and otherwise by

@@ -24,7 +24,7 @@ constraint below. Dividing by dt² expresses the objective in ξ.
 **Planning limit (Eq. 10), linearised — the estimate's part.** The wrench after the tick is
 predicted as w⁺ = w_e − K̂ ξ dt. With h(w) = w_lim − ‖Γ₆ w‖ (w_lim = (1 − margin)·w_max,
 Γ₆ = diag(1, 1, 1, 1/L, 1/L, 1/L) with the limit's fixed length L, or 1/α̂ with
-``planning_metric="paper"``, see :func:`~safe_manip.spatial.weighted_wrench_norm`) the row is the
+``planning.metric = "paper"``, see :func:`~safe_manip.spatial.weighted_wrench_norm`) the row is the
 first-order expansion of the discrete-time barrier h(w⁺) >= (1 − γ) h(w_e) about the measured
 wrench — the tangent plane of the norm at w_e:
 
