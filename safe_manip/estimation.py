@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from . import kernels
 from .config import ControllerConfig
 from .exceptions import InvalidArgumentError
 from .exploration import Excitation, adaptive_scale, make_excitation
@@ -323,15 +324,9 @@ class RlsFilter:
         return y - x @ self.theta
 
     def update(self, x: np.ndarray, residual: np.ndarray) -> None:
-        """One RLS step with regressor ``x`` and its :meth:`residual`."""
-        Px = self.P @ x
-        gain = Px / (self.forgetting + float(x @ Px))
-        self.theta += np.outer(gain, residual)
-        self.P = (self.P - np.outer(gain, Px)) / self.forgetting
-        self.P = 0.5 * (self.P + self.P.T)
-        trace = float(np.trace(self.P))
-        if trace > 6.0 * self.p0:
-            self.P *= 6.0 * self.p0 / trace
+        """One RLS step with regressor ``x`` and its :meth:`residual` (the formulas above, one
+        compiled call: :func:`~safe_manip.kernels.rls_update`)."""
+        kernels.rls_update(self.P, self.theta, x, residual, self.forgetting, self.p0)
 
     def reset(self) -> None:
         """P = p₀ I: new data outweigh the old (a new stiffness region)."""

@@ -14,7 +14,8 @@ compiled call:
 - :func:`verify` — the answer checks of :mod:`~safe_manip.planning.solvers` (violation, the
   slack standing still needs, the largest feasible scale :meth:`TickQP.safe_scale`);
 - :func:`damped_inverse`, :func:`joint_room` — the arm's damped least squares and its uniform
-  scaling into the joint limits (:meth:`~safe_manip.arm.Arm.twist_to_qdot`).
+  scaling into the joint limits (:meth:`~safe_manip.arm.Arm.twist_to_qdot`);
+- :func:`psd_part`, :func:`rls_update` — K̂'s PSD part and the RLS filter's step.
 
 The readable parts (:mod:`safe_manip.planning.parts`) stay the reference, and the only path
 for user-defined parts (``PlanningConfig.compiled = False`` selects them for the default parts
@@ -36,6 +37,7 @@ __all__ = [
     "damped_inverse",
     "joint_room",
     "psd_part",
+    "rls_update",
     "scaled_rows",
     "verify",
 ]
@@ -318,3 +320,26 @@ def psd_part(K: np.ndarray) -> np.ndarray:
     sym = 0.5 * (K + K.T)
     values, vectors = np.linalg.eigh(sym)
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
+
+
+@njit(cache=True)
+def rls_update(
+    P: np.ndarray,
+    theta: np.ndarray,
+    x: np.ndarray,
+    residual: np.ndarray,
+    forgetting: float,
+    p0: float,
+) -> None:
+    """One step of :class:`~safe_manip.estimation.RlsFilter`, in place on ``P`` and ``theta``:
+    g = P x / (λ + xᵀ P x), Θ += g residualᵀ, P = (P − g (P x)ᵀ) / λ symmetrised, trace(P)
+    capped at 6 p₀."""
+    Px = P @ x
+    gain = Px / (forgetting + x @ Px)
+    theta += np.outer(gain, residual)
+    P_new = (P - np.outer(gain, Px)) / forgetting
+    P_new = 0.5 * (P_new + P_new.T)
+    trace = np.trace(P_new)
+    if trace > 6.0 * p0:
+        P_new *= 6.0 * p0 / trace
+    P[:, :] = P_new

@@ -262,3 +262,32 @@ def test_psd_part_equals_the_reference(seed, negative):
     K = (Q * values) @ Q.T + rng.normal(scale=5.0, size=(6, 6)) * rng.integers(0, 2)
     expected = sm.spatial.symmetric_psd_part(K)
     np.testing.assert_allclose(kernels.psd_part(K), expected, atol=1e-10 * np.abs(K).max())
+
+
+def _rls_reference(P, theta, x, residual, forgetting, p0):
+    """RlsFilter.update as it was written before it became a kernel call."""
+    Px = P @ x
+    gain = Px / (forgetting + float(x @ Px))
+    theta = theta + np.outer(gain, residual)
+    P = (P - np.outer(gain, Px)) / forgetting
+    P = 0.5 * (P + P.T)
+    trace = float(np.trace(P))
+    if trace > 6.0 * p0:
+        P *= 6.0 * p0 / trace
+    return P, theta
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1.0, 0.998, 0.9]))
+def test_rls_update_equals_the_reference(seed, forgetting):
+    """A run of RLS steps (the trace cap included) through the kernel and through numpy."""
+    rng = np.random.default_rng(seed)
+    P, theta = 100.0 * np.eye(6), np.zeros((6, 6))
+    filt = sm.estimation.RlsFilter(forgetting, p0=100.0)
+    for _ in range(20):
+        x = rng.normal(size=6) * rng.choice([1e-3, 1.0, 10.0])
+        residual = rng.normal(size=6) - x @ filt.theta
+        P, theta = _rls_reference(P, theta, x, residual, forgetting, 100.0)
+        filt.update(x, residual)
+    np.testing.assert_allclose(filt.P, P, rtol=1e-12, atol=1e-12 * np.abs(P).max())
+    np.testing.assert_allclose(filt.theta, theta, rtol=1e-12, atol=1e-12 * np.abs(theta).max())
