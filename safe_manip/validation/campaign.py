@@ -35,7 +35,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -47,6 +46,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from .._files import atomic_write
 from ..config import ControllerConfig, DynamicsConfig, SensorConfig
 from ..engine import make_engine
 from ..environment import Bushing, Element, LineSpring, Membrane, SpringEnvironment
@@ -1223,17 +1223,8 @@ class CampaignReport:
 
 
 def _write_json_atomic(path: Path, data: Any) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(data, handle, indent=1, allow_nan=True)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "w") as handle:
+        json.dump(data, handle, indent=1, allow_nan=True)
     return path
 
 

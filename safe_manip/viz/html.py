@@ -26,10 +26,10 @@ from __future__ import annotations
 import html
 import os
 import re
-import tempfile
 from importlib import resources
 from pathlib import Path
 
+from .._files import atomic_write
 from .replay import Replay
 
 __all__ = ["THREE_VERSION", "render_html", "save_html"]
@@ -80,14 +80,6 @@ def save_html(replay: Replay, path: str | os.PathLike[str]) -> Path:
         The path written.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(render_html(replay))
-        os.chmod(tmp, 0o644)  # mkstemp creates it 0600; a page is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "w") as handle:
+        handle.write(render_html(replay))
     return path
