@@ -36,6 +36,7 @@ __all__ = [
     "assemble",
     "damped_inverse",
     "joint_room",
+    "positive_definite",
     "psd_part",
     "rls_update",
     "scaled_rows",
@@ -62,6 +63,60 @@ PARAMS = (
 
 _N_TWIST = 6
 _N_VARS = 7
+
+
+# Small products written out: at these sizes a BLAS or LAPACK call costs ~1 µs of overhead.
+
+
+@njit(cache=True)
+def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    out = np.zeros(M.shape[0])
+    for i in range(M.shape[0]):
+        acc = 0.0
+        for j in range(M.shape[1]):
+            acc += M[i, j] * v[j]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True)
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@njit(cache=True)
+def _spd_solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """H⁻¹ b for a symmetric positive-definite H (Cholesky; LAPACK's solve when it is not)."""
+    n = H.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = H[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return np.linalg.solve(H, b)
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            e = H[i, j]
+            for k in range(j):
+                e -= L[i, k] * L[j, k]
+            L[i, j] = e / L[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * y[k]
+        y[i] = acc / L[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc -= L[k, i] * x[k]
+        x[i] = acc / L[i, i]
+    return x
 
 
 @njit(cache=True)
@@ -116,7 +171,7 @@ def assemble(
     P[:_N_TWIST, :_N_TWIST] = H
     P[_N_TWIST, _N_TWIST] = reg
     step = min(1.0, params[6] * dt)
-    nominal = -(step / dt) * np.linalg.solve(H, gradient)
+    nominal = -(step / dt) * _spd_solve(H, gradient)
     scale = 1.0
     for i in range(_N_TWIST):
         room = min(max(bound[i] - abs(excitation[i]), 0.0), speed_scale * bound[i])
@@ -125,7 +180,7 @@ def assemble(
             scale = min(scale, room / abs(nominal[i]))
     target = min(1.0, scale) * nominal + excitation
     q_cost = np.empty(_N_VARS)
-    q_cost[:_N_TWIST] = -(H @ target)
+    q_cost[:_N_TWIST] = -_matvec(H, target)
     q_cost[_N_TWIST] = params[7]
 
     # The planning limit's tangent plane at w_e, in its metric.
@@ -148,7 +203,7 @@ def assemble(
         for j in range(_N_TWIST):
             rate[i, j] = g_i * stiffness[i, j] * dt
     A[1 : 1 + _N_TWIST, :_N_TWIST] = rate
-    A[0, :_N_TWIST] = -(normal @ rate)
+    A[0, :_N_TWIST] = -_matvec(rate.T, normal)
     A[0, _N_TWIST] = -1.0
     lower[0] = -np.inf
     upper[0] = params[11] * limit_value
@@ -237,7 +292,7 @@ def verify(
     (:meth:`TickQP.safe_scale`, tolerance ``tol``).
     """
     twist = x[:_N_TWIST]
-    values = A @ x
+    values = _matvec(A, x)
     violation = 0.0
     for i in range(values.shape[0]):
         violation = max(violation, values[i] - upper[i], lower[i] - values[i])
@@ -252,31 +307,58 @@ def verify(
             t = min(t, ub[i] / twist[i])
         elif twist[i] < lb[i] - tol:
             t = min(t, lb[i] / twist[i])
-    demand = A[:, :_N_TWIST] @ twist  # row values of ξ, the slack apart
+    demand = _matvec(A[:, :_N_TWIST], twist)  # row values of ξ, the slack apart
     for i in range(demand.shape[0]):
         base = A[i, _N_TWIST] * still
         if demand[i] + base > upper[i] + tol:
             t = min(t, max(upper[i] - base, 0.0) / demand[i])
         elif demand[i] + base < lower[i] - tol:
             t = min(t, min(lower[i] - base, 0.0) / demand[i])
-    return violation, float(limit_row @ twist), still, max(0.0, t)
+    return violation, _dot(limit_row, twist), still, max(0.0, t)
 
 
 # ---------------------------------------------------------------------------- the arm
 
 
 @njit(cache=True)
+def positive_definite(M: np.ndarray) -> bool:
+    """Whether the symmetric matrix M (n, n) is positive definite: a Cholesky factorisation,
+    written out (~0.2 µs at n = 6 where an eigen- or singular-value decomposition costs ~5 µs)."""
+    n = M.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also False for NaN
+            return False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            e = M[i, j]
+            for k in range(j):
+                e -= L[i, k] * L[j, k]
+            L[i, j] = e / L[j, j]
+    return True
+
+
+@njit(cache=True)
 def damped_inverse(J_s: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
     """(n, 6) J_sᵀ (J_s J_sᵀ + λ² I)⁻¹ with the variable damping of
-    :meth:`~safe_manip.arm.Arm.twist_to_qdot` (J_s⁻¹ when λ = 0 and n = 6)."""
-    sigma_min = np.linalg.svd(J_s)[1][-1]
+    :meth:`~safe_manip.arm.Arm.twist_to_qdot` (J_s⁻¹ when λ = 0 and n = 6).
+
+    σ_min >= ε is decided first by a Cholesky factorisation of J_s J_sᵀ − ε² I (positive
+    definite exactly when σ_min > ε); only near a singularity is the SVD computed.
+    """
+    gram = J_s @ J_s.T
+    shifted = gram - threshold * threshold * np.eye(6)
+    sigma_min = threshold if positive_definite(shifted) else np.linalg.svd(J_s)[1][-1]
     if sigma_min >= threshold:
         if J_s.shape[1] == 6:
             return np.linalg.inv(J_s)
         lam2 = 0.0
     else:
         lam2 = (1.0 - (sigma_min / threshold) ** 2) * max_damping**2
-    return J_s.T @ np.linalg.inv(J_s @ J_s.T + lam2 * np.eye(6))
+    return J_s.T @ np.linalg.inv(gram + lam2 * np.eye(6))
 
 
 @njit(cache=True)
@@ -318,6 +400,8 @@ def psd_part(K: np.ndarray) -> np.ndarray:
     """K_s (6, 6): :func:`~safe_manip.spatial.symmetric_psd_part` — the symmetric part with its
     negative eigenvalues clipped to zero."""
     sym = 0.5 * (K + K.T)
+    if positive_definite(sym):  # its own PSD part: no eigendecomposition needed
+        return sym
     values, vectors = np.linalg.eigh(sym)
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 
@@ -334,10 +418,16 @@ def rls_update(
     """One step of :class:`~safe_manip.estimation.RlsFilter`, in place on ``P`` and ``theta``:
     g = P x / (λ + xᵀ P x), Θ += g residualᵀ, P = (P − g (P x)ᵀ) / λ symmetrised, trace(P)
     capped at 6 p₀."""
-    Px = P @ x
-    gain = Px / (forgetting + x @ Px)
-    theta += np.outer(gain, residual)
-    P_new = (P - np.outer(gain, Px)) / forgetting
+    n = x.shape[0]
+    Px = _matvec(P, x)
+    gain = Px / (forgetting + _dot(x, Px))
+    for i in range(n):
+        for j in range(residual.shape[0]):
+            theta[i, j] += gain[i] * residual[j]
+    P_new = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            P_new[i, j] = (P[i, j] - gain[i] * Px[j]) / forgetting
     P_new = 0.5 * (P_new + P_new.T)
     trace = np.trace(P_new)
     if trace > 6.0 * p0:

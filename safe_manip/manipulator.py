@@ -245,6 +245,10 @@ class SafeManipulator:
         self._psd_cache: tuple[np.ndarray, np.ndarray] | None = None
         v, w = self.config.planning.max_linear_speed, self.config.planning.max_angular_speed
         self._speed = np.array([v, v, v, w, w, w])  # the twist's speed bounds
+        from .fused import FusedTick  # (it builds on this module)
+
+        #: the fused compiled tick of the default configuration (:mod:`safe_manip.fused`)
+        self.fused = FusedTick(self) if FusedTick.supports(self) else None
 
     # ------------------------------------------------------------------ helpers
 
@@ -390,6 +394,10 @@ class SafeManipulator:
             zero joint velocity with status ``HOLD_BAD_MEASUREMENT`` (or raises
             :class:`BadMeasurementError` if ``config.guard.raise_on_bad_input``).
         """
+        if self.fused is not None:  # the same tick in two compiled calls, when it can
+            result = self.fused.step(q, wrench)
+            if result is not None:
+                return result
         tick = self._measure(q, wrench)  # measurements usable?
         if isinstance(tick, StepResult):
             return tick

@@ -1,0 +1,1606 @@
+"""The default controller's tick, fused: its state in arrays, the tick in two compiled calls.
+
+:meth:`SafeManipulator.step <safe_manip.SafeManipulator.step>` is written as readable stages
+over readable parts — the safety layer's bound and monitor (:mod:`~safe_manip.safety`), the lag
+compensation, the RLS estimator and its change detector (:mod:`~safe_manip.estimation`), the
+excitation, the QP's parts and the arm's damped least squares. In Python each tick of that is
+~400 calls on 6-vectors and 6 × 6 matrices, ~1 µs apiece whatever their size. For the default
+configuration this module runs the same arithmetic as
+
+1. one Pinocchio call (the tool's pose and Jacobian);
+2. :func:`advance` — the measurement checks, the wrench bound, the assumption monitor, the
+   energy, the lag compensation, the RLS update and its change detector, α̂, the excitation, the
+   QP's matrices (:func:`~safe_manip.kernels.assemble`) and, for DAQP, its scaled rows;
+3. the solver (DAQP called directly; any other tick solver through the tick's ``TickQP``, so
+   that wrappers that inject faults still see the tick they expect);
+4. :func:`finish` — the answer's checks, twist → q̇, the budget and the limit re-checked, the
+   status.
+
+**One state, two paths.** The readable parts stay the reference, and the path for everything
+else: a tick that leaves the steady state (a bad or spiking measurement, a contradicted
+assumption, a bound that asks for the way out) is detected by :func:`advance` *before it changes
+anything*, the arrays are written back into the readable parts (:meth:`FusedTick.store`) and
+the readable tick runs; the fused path takes over again (:meth:`FusedTick.load`) once the
+controller is back in its steady state (lag check done, estimate ready, not retracing).
+``tests/test_fused.py`` runs both over recorded episodes of every shipped problem and checks
+that they command the same q̇.
+
+**What is fused.** The QP planner with its default parts (``planning.compiled``), the RLS
+estimator (any projection is not: ``"none"`` only) with the multisine excitation or none, an arm
+without null-space posture motion (six joints, or a zero posture gain). Anything else — another
+planner, estimator or excitation, extra QP parts, ``compiled = False`` — runs the readable path.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from numba import njit
+
+from . import kernels
+from .arm import JOINT_ROW_MARGIN
+from .estimation import EXCITATION_RATE, GATE, NOISE_FACTOR, RecursiveLeastSquares
+from .exploration import MultiSine
+from .manipulator import (
+    ALPHA_RATE,
+    MAX_JOINT_ANGLE,
+    MAX_SPIKE_TICKS,
+    RECOVERY_TOL,
+    SPIKE_MOMENT_ARM,
+    SafeManipulator,
+    Status,
+    StepResult,
+)
+from .planning.parts import Rows
+from .planning.planner import QPPlanner
+from .planning.qp import DEFAULT_ALPHA, N_TWIST, N_VARS, TickQP
+from .planning.solvers import (
+    FEASIBILITY_TOL,
+    DaqpWorkspace,
+    SolveOutcome,
+    SolveStatus,
+    TickSolver,
+)
+from .safety import CHECK_WINDOWS
+
+__all__ = ["FusedState", "FusedTick", "advance", "exp3", "finish", "log3"]
+
+try:
+    import daqp as _daqp
+except ImportError:  # pragma: no cover - optional
+    _daqp = None
+
+_SQRT8 = math.sqrt(8.0)
+
+#: The ring buffers' arrays (``R_*``), one 2-D float array each.
+Rings = tuple[np.ndarray, ...]
+
+# ---------------------------------------------------------------------------- the state's slots
+
+# Scalars (float64): the wrench bound, the monitor's path, the energy, α̂, the RLS filter's
+# running residual and the change detector's powers, the excitation's running level.
+F_VALUE, F_FRESH, F_UNSEEN, F_PATH, F_ENERGY, F_ALPHA = range(6)
+F_RESIDUAL, F_RES_POWER, F_SIG_POWER, F_NOISE_POWER, F_EXC_LEVEL = range(6, 11)
+F_READING_NORM = 11  # ‖Γ r‖ of this tick's reading [N] (an output)
+N_FLOATS = 12
+# Counters (int64).
+I_REJECTED, I_TICKS, I_RLS_TICK, I_UPDATES, I_EXPLORE_UNTIL = range(5)
+I_FLUSH_UNTIL, I_GATED, I_CHANGES, I_HAS_READING = range(5, 9)
+N_INTS = 9
+# 6-vectors.
+V_LAST_WRENCH, V_LAST_READING, V_LEAD, V_POSE_NOW, V_POSE_FILTERED = range(5)
+V_ENERGY_WRENCH, V_SCALE, V_DISPLACEMENT, V_OMEGA = range(5, 9)
+N_VECS = 9
+# 6 × 6 matrices: the RLS covariance, Θ, K̂.
+M_P, M_THETA, M_K = range(3)
+# Poses as [R (row-major, 9); p (3)]: the last pose each part saw, the references, the goal.
+P_BOUND, P_MONITOR, P_ENERGY, P_LAG_REF, P_RLS_REF, P_TRAIL, P_GOAL = range(7)
+N_POSES = 7
+# Ring buffers (oldest first; meta[r] = head, count): the bound's poses and pending motions,
+# the monitor's readings, mean paths and samples, then the moving averages (each with its sum)
+# and the RLS filter's readings and (filtered pose, filtered wrench) history.
+R_BOUND_POSES, R_PENDING, R_READINGS, R_MEAN_PATH, R_SAMPLES = range(5)
+R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R_RLS_WRENCH = range(5, 11)
+R_RLS_READINGS, R_RLS_HISTORY = range(11, 13)
+N_RINGS = 13
+# Moving averages' sums, by ring (rows of ``sums``).
+S_LAG_SENSOR, S_LAG_POSE, S_LAG_WRENCH, S_RLS_SENSOR, S_RLS_POSE, S_RLS_WRENCH = range(6)
+_MA_RINGS = (R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R_RLS_WRENCH)
+
+# Constants (float64 ``params``).
+(
+    C_DT,
+    C_W_MAX,
+    C_LENGTH,
+    C_KBAR,
+    C_NOISE,
+    C_WINDOW,
+    C_DELAY,
+    C_ENV_SPEED,
+    C_LATENCY,
+    C_SHARE,
+    C_W_LIM,
+    C_SPIKE,
+    C_SPIKE_ARM,
+    C_SPIKE_TICKS,
+    C_RANGE,
+    C_MAX_ANGLE,
+    C_PAPER_METRIC,
+    C_ALPHA_RATE,
+    C_LAG_ACTIVE,
+    C_RLS_LAG,
+    C_WARMUP,
+    C_SETTLE,
+    C_FLUSH,
+    C_THRESHOLD,
+    C_RATE,
+    C_FORGETTING,
+    C_P0,
+    C_RLS_ALPHA,
+    C_EXPLORE_SPEED,
+    C_CLASSIFY_EVERY,
+    C_EXC_KIND,
+    C_EXC_FLOOR,
+    C_EXC_RATE,
+    C_GOAL_TOL,
+    C_TRAIL_SPACING,
+    C_DAMP_THRESHOLD,
+    C_MAX_DAMPING,
+    C_RECOVERY_TOL,
+    C_DAQP,
+) = range(39)
+N_PARAMS = 39
+
+# What advance() found.
+ADVANCE_OK, ADVANCE_READABLE, ADVANCE_GOAL = 0, 1, 2
+# Flags advance() returns (``flags`` array).
+G_CLASSIFY, G_TRAIL, G_EXPLORING, G_STALE = range(4)
+
+
+# ---------------------------------------------------------------------------- spatial algebra
+
+
+@njit(cache=True)
+def log3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector φ (3,) with exp(φ) = R: ``pinocchio.log3`` (equal to ~1e-13 relative;
+    the axis from R's symmetric part within 1e-2 rad of π, where the skew part vanishes)."""
+    a0 = R[2, 1] - R[1, 2]
+    a1 = R[0, 2] - R[2, 0]
+    a2 = R[1, 0] - R[0, 1]
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    theta = 0.0 if c >= 1.0 else (math.pi if c <= -1.0 else math.acos(c))
+    out = np.empty(3)
+    if theta < math.pi - 1e-2:
+        # θ/sin θ is flat at 0, so the acos's loss of precision for small θ does not matter.
+        f = 0.5 * (1.0 + theta * theta / 6.0) if theta < 1e-4 else 0.5 * theta / math.sin(theta)
+        out[0], out[1], out[2] = f * a0, f * a1, f * a2
+        return out
+    for i in range(3):  # near π: |axis_i| from the diagonal, signs from the off-diagonals
+        out[i] = math.sqrt(max((R[i, i] - c) / (1.0 - c), 0.0))
+    k = 0
+    for i in range(3):
+        if out[i] > out[k]:
+            k = i
+    for i in range(3):
+        if i != k and R[i, k] + R[k, i] < 0.0:
+            out[i] = -out[i]
+    if out[0] * a0 + out[1] * a1 + out[2] * a2 < 0.0:
+        out = -out
+    return out * (theta / math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2))
+
+
+@njit(cache=True)
+def exp3(v: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of the rotation vector v: ``pinocchio.exp3`` (Rodrigues)."""
+    t2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    if t2 < 1e-8:
+        a = 1.0 - t2 / 6.0 * (1.0 - t2 / 20.0)
+        b = 0.5 - t2 / 24.0 * (1.0 - t2 / 30.0)
+    else:
+        theta = math.sqrt(t2)
+        a = math.sin(theta) / theta
+        half = math.sin(0.5 * theta)
+        b = 2.0 * half * half / t2
+    x, y, z = v[0], v[1], v[2]
+    R = np.empty((3, 3))
+    R[0, 0] = 1.0 - b * (y * y + z * z)
+    R[1, 1] = 1.0 - b * (x * x + z * z)
+    R[2, 2] = 1.0 - b * (x * x + y * y)
+    R[0, 1] = -a * z + b * x * y
+    R[1, 0] = a * z + b * x * y
+    R[0, 2] = a * y + b * x * z
+    R[2, 0] = -a * y + b * x * z
+    R[1, 2] = -a * x + b * y * z
+    R[2, 1] = a * x + b * y * z
+    return R
+
+
+@njit(cache=True)
+def _mul_t(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A Bᵀ of two 3 × 3 matrices (written out: a BLAS call costs ~1 µs at this size)."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[j, 0] + A[i, 1] * B[j, 1] + A[i, 2] * B[j, 2]
+    return out
+
+
+_matvec = kernels._matvec
+_dot = kernels._dot
+
+
+@njit(cache=True)
+def _small_motion(R: np.ndarray, p: np.ndarray, R_ref: np.ndarray, p_ref: np.ndarray) -> np.ndarray:
+    """[p − p_ref; log3(R R_refᵀ)] (6,): :func:`~safe_manip.estimation.small_motion`, and
+    :func:`~safe_manip.spatial.pose_error` from the reference to the pose."""
+    out = np.empty(6)
+    out[:3] = p - p_ref
+    out[3:] = log3(_mul_t(R, R_ref))
+    return out
+
+
+@njit(cache=True)
+def _increment(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """:func:`~safe_manip.estimation.motion_increment`: the exact motion from ``old`` to ``new``."""
+    out = np.empty(6)
+    out[:3] = new[:3] - old[:3]
+    out[3:] = log3(_mul_t(exp3(new[3:]), exp3(old[3:])))
+    return out
+
+
+@njit(cache=True)
+def _motion_norm(m: np.ndarray, length: float) -> float:
+    """‖[δp; L δθ]‖ (:func:`~safe_manip.safety.motion_norm`)."""
+    lin = m[0] * m[0] + m[1] * m[1] + m[2] * m[2]
+    rot = m[3] * m[3] + m[4] * m[4] + m[5] * m[5]
+    return math.sqrt(lin + length * length * rot)
+
+
+@njit(cache=True)
+def _wrench_norm(w: np.ndarray, length: float) -> float:
+    """‖[f; m/L]‖ (:func:`~safe_manip.spatial.weighted_wrench_norm`)."""
+    f2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    m2 = w[3] * w[3] + w[4] * w[4] + w[5] * w[5]
+    return math.sqrt(f2 + m2 / (length * length))
+
+
+@njit(cache=True)
+def _alpha_of(K: np.ndarray) -> float:
+    """α = sqrt(k_θ/k_x) of Eq. 8 (:func:`~safe_manip.spatial.stiffness_alpha`), NaN if a
+    block is (numerically) zero."""
+    kx = 0.0
+    kt = 0.0
+    for i in range(3):
+        for j in range(3):
+            kx += K[i, j] * K[i, j]
+            kt += K[3 + i, 3 + j] * K[3 + i, 3 + j]
+    kx = math.sqrt(kx)
+    kt = math.sqrt(kt)
+    if kx <= 1e-12 or kt <= 1e-12:
+        return np.nan
+    return math.sqrt(kt / kx)
+
+
+@njit(cache=True)
+def _pose(poses: np.ndarray, row: int) -> tuple[np.ndarray, np.ndarray]:
+    return poses[row, :9].reshape(3, 3), poses[row, 9:]
+
+
+@njit(cache=True)
+def _set_pose(poses: np.ndarray, row: int, R: np.ndarray, p: np.ndarray) -> None:
+    poses[row, :9] = R.ravel()
+    poses[row, 9:] = p
+
+
+# ---------------------------------------------------------------------------- ring buffers
+
+
+@njit(cache=True)
+def _at(ring: np.ndarray, meta: np.ndarray, r: int, i: int) -> np.ndarray:
+    """Entry i (0 = oldest) of ring r."""
+    return ring[(meta[r, 0] + i) % ring.shape[0]]
+
+
+@njit(cache=True)
+def _push(ring: np.ndarray, meta: np.ndarray, r: int, value: np.ndarray) -> None:
+    """Append ``value`` to ring r, dropping the oldest entry when full (a deque's maxlen)."""
+    cap = ring.shape[0]
+    head, count = meta[r, 0], meta[r, 1]
+    if count == cap:
+        ring[head] = value
+        meta[r, 0] = (head + 1) % cap
+    else:
+        ring[(head + count) % cap] = value
+        meta[r, 1] = count + 1
+
+
+@njit(cache=True)
+def _average(
+    ring: np.ndarray, meta: np.ndarray, r: int, total: np.ndarray, value: np.ndarray
+) -> np.ndarray:
+    """:class:`~safe_manip.estimation._MovingAverage`'s push: the mean of the last samples."""
+    cap = ring.shape[0]
+    if cap == 1:
+        return value.copy()
+    if meta[r, 1] == cap:
+        total -= _at(ring, meta, r, 0)
+    _push(ring, meta, r, value)
+    total += value
+    return total / meta[r, 1]
+
+
+# ---------------------------------------------------------------------------- advance
+
+
+@njit(cache=True)
+def _spike(w: np.ndarray, F: np.ndarray, ints: np.ndarray, vecs: np.ndarray, c: np.ndarray) -> bool:
+    """Whether ``w`` is an isolated spike (SafeManipulator._spike), without changing anything."""
+    if ints[I_REJECTED] >= c[C_SPIKE_TICKS]:
+        return False
+    last = vecs[V_LAST_WRENCH]
+    df = 0.0
+    dm = 0.0
+    for i in range(3):
+        df += (w[i] - last[i]) ** 2
+        dm += (w[3 + i] - last[3 + i]) ** 2
+    return math.sqrt(df) > c[C_SPIKE] or math.sqrt(dm) > c[C_SPIKE] * c[C_SPIKE_ARM]
+
+
+@njit(cache=True)
+def _unseen(R: np.ndarray, p: np.ndarray, rings: Rings, meta: np.ndarray, c: np.ndarray) -> float:
+    """(1/N) Σ_j d(x_k, x_{k−d−j}) [m] after this pose is pushed (WrenchBound._unseen_motion)."""
+    ring = rings[R_BOUND_POSES]
+    cap = ring.shape[0]
+    if cap == 1:
+        return 0.0
+    window = int(c[C_WINDOW])
+    count = meta[R_BOUND_POSES, 1]
+    drop = 1 if count == cap else 0  # the push drops the oldest
+    total = 0.0
+    for j in range(window):
+        i = j + drop
+        row = _at(ring, meta, R_BOUND_POSES, i) if i < count else np.concatenate((R.ravel(), p))
+        chord = 0.0
+        dp = 0.0
+        for k in range(9):
+            chord += (row[k] - R.ravel()[k]) ** 2
+        for k in range(3):
+            dp += (row[9 + k] - p[k]) ** 2
+        angle = 2.0 * math.asin(min(math.sqrt(chord) / _SQRT8, 1.0))
+        total += math.sqrt(dp + (c[C_LENGTH] * angle) ** 2)
+    return total / window
+
+
+@njit(cache=True)
+def _monitor_fails(
+    reading: np.ndarray, path: float, rings: Rings, meta: np.ndarray, c: np.ndarray
+) -> bool:
+    """Whether AssumptionMonitor.update would find the readings unexplained, given the path
+    length after this pose (without changing anything)."""
+    samples = rings[R_SAMPLES]
+    window = int(c[C_WINDOW])
+    cap = samples.shape[0]
+    count = meta[R_SAMPLES, 1]
+    drop = 1 if count == cap else 0
+    mean = 0.0
+    for j in range(window):
+        i = j + drop
+        mean += _at(samples, meta, R_SAMPLES, i)[0] if i < count else path
+    mean = mean / window
+    readings = rings[R_READINGS]
+    cap_r = readings.shape[0]
+    count_r = meta[R_READINGS, 1]
+    drop_r = 1 if count_r == cap_r else 0
+    size = min(count_r + 1, cap_r)  # entries after the push; the newest is this reading
+    for n in CHECK_WINDOWS:
+        if size <= n:
+            break
+        i = size - 1 - n + drop_r  # entry −1 − n after the push, in today's ring
+        old = _at(readings, meta, R_READINGS, i)
+        old_mean = _at(rings[R_MEAN_PATH], meta, R_MEAN_PATH, i)[0]
+        change = _wrench_norm(reading - old, c[C_LENGTH])
+        motion = mean - old_mean
+        allowed = 2.0 * c[C_NOISE] + c[C_KBAR] * (motion + c[C_ENV_SPEED] * n * c[C_DT])
+        if change > allowed:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _observe(
+    y: np.ndarray,
+    residual: np.ndarray,
+    alpha: float,
+    ready: bool,
+    exploring: bool,
+    fitting: bool,
+    F: np.ndarray,
+    ints: np.ndarray,
+    c: np.ndarray,
+) -> tuple[bool, bool, bool]:
+    """ChangeDetector.observe: (skip, change, reset) for one increment, updating its powers."""
+    inv = 1.0 / alpha**2
+    rate = c[C_RATE]
+    predicted = y - residual
+    power = _dot(residual[:3], residual[:3]) + inv * _dot(residual[3:], residual[3:])
+    signal = _dot(y[:3], y[:3]) + inv * _dot(y[3:], y[3:])
+    expected = _dot(predicted[:3], predicted[:3]) + inv * _dot(predicted[3:], predicted[3:])
+    change = False
+    if ready and power > GATE**2 * (expected + F[F_NOISE_POWER]):
+        ints[I_GATED] += 1
+        change = ints[I_GATED] == 1 and not exploring
+        if ints[I_GATED] <= c[C_FLUSH]:
+            return True, change, False
+    else:
+        ints[I_GATED] = 0
+    F[F_RES_POWER] += rate * (power - F[F_RES_POWER])
+    F[F_SIG_POWER] += rate * (signal - F[F_SIG_POWER])
+    if not ready or exploring:
+        if fitting:
+            F[F_NOISE_POWER] += rate * (F[F_RES_POWER] - F[F_NOISE_POWER])
+        return False, change, False
+    misfit = F[F_RES_POWER] / max(F[F_SIG_POWER], 1e-300)
+    if misfit < 0.5 * c[C_THRESHOLD]:
+        F[F_NOISE_POWER] += 0.02 * rate * (F[F_RES_POWER] - F[F_NOISE_POWER])
+    elif misfit > c[C_THRESHOLD] and F[F_RES_POWER] > NOISE_FACTOR * F[F_NOISE_POWER]:
+        return False, True, True
+    return False, change, False
+
+
+@njit(cache=True)
+def _estimate(
+    R: np.ndarray,
+    p: np.ndarray,
+    reading: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+) -> None:
+    """RecursiveLeastSquares.update (its filters, increments, change detector and RLS step)."""
+    ints[I_RLS_TICK] += 1
+    R_ref, p_ref = _pose(poses, P_RLS_REF)
+    now = _small_motion(R, p, R_ref, p_ref)
+    vecs[V_POSE_NOW] = now
+    sensed = _average(rings[R_RLS_SENSOR], meta, R_RLS_SENSOR, sums[S_RLS_SENSOR], now)
+    filtered = _average(rings[R_RLS_POSE], meta, R_RLS_POSE, sums[S_RLS_POSE], sensed)
+    vecs[V_POSE_FILTERED] = filtered
+    _push(rings[R_RLS_READINGS], meta, R_RLS_READINGS, reading)
+    wrench = _average(rings[R_RLS_WRENCH], meta, R_RLS_WRENCH, sums[S_RLS_WRENCH], reading)
+    _push(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, np.concatenate((filtered, wrench)))
+    lag = int(c[C_RLS_LAG])
+    if meta[R_RLS_HISTORY, 1] <= lag:
+        return
+    old = _at(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, 0)
+    scale = vecs[V_SCALE]
+    x = scale * _increment(filtered, old[:6])
+    y = -(wrench - old[6:])
+    if _dot(x, x) < 1e-6:  # no information in this increment
+        return
+    P, theta = mats[M_P], mats[M_THETA]
+    residual = y - _matvec(theta.T, x)
+    updates = ints[I_UPDATES]
+    alpha = _alpha_of(mats[M_K]) if updates else c[C_RLS_ALPHA]
+    if not (math.isfinite(alpha) and alpha > 0.0):
+        alpha = c[C_RLS_ALPHA]
+    explore_until = ints[I_EXPLORE_UNTIL]
+    skip, change, reset = _observe(
+        y,
+        residual,
+        alpha,
+        updates >= c[C_WARMUP],
+        updates < explore_until,
+        updates > explore_until - int(c[C_SETTLE]) // 2,
+        F,
+        ints,
+        c,
+    )
+    if reset:
+        P[:, :] = c[C_P0] * np.eye(6)
+    if change:
+        ints[I_EXPLORE_UNTIL] = updates + int(c[C_SETTLE])
+        ints[I_FLUSH_UNTIL] = updates + int(c[C_FLUSH])
+        ints[I_CHANGES] += 1
+    if skip:
+        return
+    if updates == ints[I_FLUSH_UNTIL]:
+        P[:, :] = c[C_P0] * np.eye(6)
+    kernels.rls_update(P, theta, x, residual, c[C_FORGETTING], c[C_P0])
+    F[F_RESIDUAL] += 0.01 * (_dot(residual, residual) - F[F_RESIDUAL])
+    ints[I_UPDATES] = updates + 1
+    mats[M_K] = theta.T * scale
+
+
+@njit(cache=True)
+def _alpha(K: np.ndarray, wrench: np.ndarray, F: np.ndarray, c: np.ndarray) -> float:
+    """SafeManipulator._alpha: α̂ of the estimate, rate-limited downwards in the paper's metric."""
+    target = _alpha_of(K)
+    last = F[F_ALPHA]
+    if not (math.isfinite(target) and target > 0.0):
+        return last
+    if target < last and c[C_PAPER_METRIC] > 0.0:
+        allowed = max(c[C_W_LIM], _wrench_norm(wrench, last))
+        f2 = _dot(wrench[:3], wrench[:3])
+        m = math.sqrt(_dot(wrench[3:], wrench[3:]))
+        room = allowed**2 - f2
+        fit = m / math.sqrt(room) if room > 0.0 else np.inf
+        target = max(target, min(fit, last * (1.0 - c[C_ALPHA_RATE])))
+    F[F_ALPHA] = target
+    return target
+
+
+@njit(cache=True)
+def _excitation(
+    room: float,
+    ready: bool,
+    exploring: bool,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    c: np.ndarray,
+) -> np.ndarray:
+    """RecursiveLeastSquares.excitation_twist: the multisine, scaled by margin and uncertainty."""
+    if c[C_EXC_KIND] == 0.0:
+        return np.zeros(6)
+    theta = mats[M_THETA]
+    size = math.sqrt(np.sum(theta * theta))
+    if ready and not exploring:
+        spread = math.sqrt(F[F_RESIDUAL] * np.trace(mats[M_P]))
+        uncertainty = 1.0 if size <= 1e-12 else spread / size
+    else:
+        uncertainty = 1.0
+    margin = min(1.0, max(0.0, room / (0.2 * c[C_W_MAX])))
+    scale = margin * min(1.0, max(c[C_EXC_FLOOR], uncertainty / 0.1))
+    F[F_EXC_LEVEL] += c[C_EXC_RATE] * (scale - F[F_EXC_LEVEL])
+    t = ints[I_RLS_TICK] * c[C_DT]
+    omega = vecs[V_OMEGA]
+    return scale * (vecs[V_DISPLACEMENT] * omega * np.cos(omega * t))
+
+
+@njit(cache=True)
+def advance(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    wrench: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+    qp: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    flags: np.ndarray,
+) -> tuple[Any, ...]:
+    """One tick up to the solver, or ``ADVANCE_READABLE`` with nothing changed.
+
+    Args:
+        q, R, p, J: joint angles (n,), the tool's rotation (3, 3), position (3,) and Jacobian
+            (6, n) (``LOCAL_WORLD_ALIGNED``) at q.
+        wrench: the reading (6,).
+        F, ints, vecs, mats, poses, rings, meta, sums: the state (:class:`FusedState`).
+        c: the constants (``C_*``); qp: :data:`~safe_manip.kernels.PARAMS` but α-dependent
+            entries; arm: rows q_lower, q_upper, v_max (3, n).
+        out: (5, 6) written: w_plan, pose error, twist limit, excitation, the speed bounds.
+        flags: (4,) written: ``G_*``.
+
+    Returns:
+        (code, budget, α̂, task error, limit value, the damped inverse of S J (n, 6), and the
+        tick QP: P, q, A, lower, upper, lb, ub); the arrays are empty unless ``ADVANCE_OK``.
+    """
+    n = q.shape[0]
+    # --- Checks that send the tick to the readable path, before anything changes.
+    for i in range(n):
+        if not abs(q[i]) <= c[C_MAX_ANGLE]:
+            return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+    for i in range(6):
+        if not abs(wrench[i]) <= c[C_RANGE]:
+            return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+    if _spike(wrench, F, ints, vecs, c):
+        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+    stale = ints[I_HAS_READING] == 1
+    for i in range(6):
+        if wrench[i] != vecs[V_LAST_READING, i]:
+            stale = False
+    length = c[C_LENGTH]
+    kbar = c[C_KBAR]
+    reading_norm = _wrench_norm(wrench, length)
+    R_b, p_b = _pose(poses, P_BOUND)
+    step = _motion_norm(_small_motion(R, p, R_b, p_b), length)
+    propagated = F[F_VALUE] + kbar * (step + c[C_ENV_SPEED] * c[C_DT])
+    fresh = np.inf
+    unseen = F[F_UNSEEN]
+    if not stale:
+        unseen = _unseen(R, p, rings, meta, c)
+        age = c[C_DELAY] + 0.5 * (c[C_WINDOW] - 1.0)
+        fresh = reading_norm + c[C_NOISE] + kbar * (unseen + c[C_ENV_SPEED] * age * c[C_DT])
+    value = min(fresh, propagated)
+    R_m, p_m = _pose(poses, P_MONITOR)
+    path = F[F_PATH] + _motion_norm(_small_motion(R, p, R_m, p_m), length)
+    if not stale and _monitor_fails(wrench, path, rings, meta, c):
+        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+    pending = 0.0
+    if c[C_LATENCY] > 0.0:
+        for i in range(meta[R_PENDING, 1]):
+            pending += _at(rings[R_PENDING], meta, R_PENDING, i)[0]
+    horizon = c[C_ENV_SPEED] * (c[C_LATENCY] + 1.0) * c[C_DT]
+    budget = (c[C_W_MAX] - value - kbar * (pending + horizon)) / kbar
+    if budget < 0.0:  # the way out (retrace): the readable path
+        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+
+    # --- Commit: the spike guard, the bound, the monitor, the energy, the lag compensation.
+    F[F_READING_NORM] = reading_norm
+    ints[I_REJECTED] = 0
+    vecs[V_LAST_WRENCH] = wrench
+    _push(rings[R_BOUND_POSES], meta, R_BOUND_POSES, np.concatenate((R.ravel(), p)))
+    _set_pose(poses, P_BOUND, R, p)
+    F[F_FRESH] = fresh
+    F[F_UNSEEN] = unseen
+    F[F_VALUE] = value
+    F[F_PATH] = path
+    _set_pose(poses, P_MONITOR, R, p)
+    _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([path]))
+    if not stale:
+        window = int(c[C_WINDOW])
+        mean = 0.0
+        for j in range(window):
+            mean += _at(rings[R_SAMPLES], meta, R_SAMPLES, j)[0]
+        _push(rings[R_READINGS], meta, R_READINGS, wrench)
+        _push(rings[R_MEAN_PATH], meta, R_MEAN_PATH, np.array([mean / window]))
+    vecs[V_LAST_READING] = wrench
+    ints[I_HAS_READING] = 1
+    R_e, p_e = _pose(poses, P_ENERGY)
+    motion = _small_motion(R, p, R_e, p_e)
+    F[F_ENERGY] -= 0.5 * _dot(vecs[V_ENERGY_WRENCH] + wrench, motion)
+    _set_pose(poses, P_ENERGY, R, p)
+    vecs[V_ENERGY_WRENCH] = wrench
+    w_plan = wrench.copy()
+    if c[C_LAG_ACTIVE] > 0.0:
+        R_l, p_l = _pose(poses, P_LAG_REF)
+        now = _small_motion(R, p, R_l, p_l)
+        sensed = _average(rings[R_LAG_SENSOR], meta, R_LAG_SENSOR, sums[S_LAG_SENSOR], now)
+        lagged = _average(rings[R_LAG_POSE], meta, R_LAG_POSE, sums[S_LAG_POSE], sensed)
+        vecs[V_LEAD] = _increment(now, lagged)
+        smooth = _average(rings[R_LAG_WRENCH], meta, R_LAG_WRENCH, sums[S_LAG_WRENCH], wrench)
+        w_plan = smooth - _matvec(mats[M_K], vecs[V_LEAD])  # K̂ before this tick's update
+
+    # --- The guard's motion budget, and the trail of poses within the planning limit.
+    per_axis = max(budget, 0.0) * c[C_SHARE] / (math.sqrt(6.0) * c[C_DT])
+    twist_limit = out[2]
+    for i in range(6):
+        twist_limit[i] = per_axis if i < 3 else per_axis / length
+    flags[G_TRAIL] = 0
+    if value <= c[C_W_LIM]:
+        R_t, p_t = _pose(poses, P_TRAIL)
+        if _motion_norm(_small_motion(R, p, R_t, p_t), length) >= c[C_TRAIL_SPACING]:
+            _set_pose(poses, P_TRAIL, R, p)
+            flags[G_TRAIL] = 1
+
+    # --- The estimate (Algorithm 1's update), α̂, Algorithm 2's decimation, the excitation.
+    _estimate(R, p, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c)
+    K = mats[M_K]
+    alpha = _alpha(K, w_plan, F, c)
+    ints[I_TICKS] += 1
+    updates = ints[I_UPDATES]
+    explore_until = ints[I_EXPLORE_UNTIL]
+    ready = updates >= c[C_WARMUP]
+    exploring = updates < explore_until
+    converged = updates >= explore_until - int(c[C_SETTLE]) // 2
+    excited = c[C_EXC_KIND] == 0.0 or F[F_EXC_LEVEL] >= 0.5 * c[C_EXC_FLOOR]
+    settled = ready and converged and excited
+    flags[G_CLASSIFY] = 1 if (ints[I_TICKS] % int(c[C_CLASSIFY_EVERY]) == 0 and settled) else 0
+    flags[G_EXPLORING] = 1 if exploring else 0
+    flags[G_STALE] = 1 if stale else 0
+    metric_length = alpha if c[C_PAPER_METRIC] > 0.0 else length
+    room = c[C_W_LIM] - _wrench_norm(w_plan, metric_length)
+    R_g, p_g = _pose(poses, P_GOAL)
+    error = _small_motion(R_g, p_g, R, p)
+    task = 0.0
+    for i in range(6):
+        weight = 1.0 if i < 3 else alpha
+        task += (weight * error[i]) ** 2
+    task_error = math.sqrt(task)
+    excitation = _excitation(room, ready, exploring, F, ints, vecs, mats, c)
+    out[0] = w_plan
+    out[1] = error
+    out[3] = excitation
+    if task_error < c[C_GOAL_TOL]:
+        return _nothing(ADVANCE_GOAL, budget, alpha, task_error)
+
+    # --- The tick QP (build_default_qp), with the arm's damped least squares.
+    row_scale = arm[3, :6]
+    J_s = np.empty_like(J)
+    for i in range(6):
+        J_s[i] = row_scale[i] * J[i]
+    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
+    qp_alpha = alpha if math.isfinite(alpha) and alpha > 0.0 else DEFAULT_ALPHA
+    params = qp.copy()
+    params[3] = c[C_EXPLORE_SPEED] if exploring else 1.0
+    params[9] = qp_alpha if c[C_PAPER_METRIC] > 0.0 else length
+    P, q_cost, A, lower, upper, lb, ub, limit_value = kernels.assemble(
+        error,
+        w_plan,
+        K,
+        kernels.psd_part(K),
+        qp_alpha,
+        twist_limit,
+        excitation,
+        params,
+        inverse * row_scale,
+        q,
+        arm[0],
+        arm[1],
+        arm[2],
+    )
+    if c[C_DAQP] > 0.0:  # DaqpWorkspace's arrays
+        scaled = kernels.scaled_rows(P, q_cost, A, lower, upper, lb, ub, qp_alpha)
+    else:
+        e1, e2 = np.zeros(0), np.zeros((0, 0))
+        scaled = (e2, e1, e2, e1, e1, e1)
+    qp_arrays = (inverse, P, q_cost, A, lower, upper, lb, ub)
+    return (ADVANCE_OK, budget, alpha, task_error, limit_value, *qp_arrays, *scaled)
+
+
+@njit(cache=True)
+def _nothing(code: int, budget: float, alpha: float, task_error: float) -> tuple[Any, ...]:
+    """advance()'s answer without a QP (the same tuple type as with one)."""
+    e1 = np.zeros(0)
+    e2 = np.zeros((0, 0))
+    qp_arrays = (e2, e2, e1, e2, e1, e1, e1, e1)
+    scaled = (e2, e1, e2, e1, e1, e1)
+    return (code, budget, alpha, task_error, 0.0, *qp_arrays, *scaled)
+
+
+# ---------------------------------------------------------------------------- finish
+
+# Solve outcomes, as finish() codes them (SolveStatus).
+S_OPTIMAL, S_SHRUNK, S_FAILED = 0, 1, 2
+# Why finish() changed the answer (``notes``): 1 violated rows, 2 more slack than standing still.
+N_WHY, N_VIOLATION, N_EXCESS, N_SOLVE_SCALE, N_BUDGET_SCALE, N_PLAN_SCALE = range(6)
+# Status codes finish() returns.
+T_NORMAL, T_EXPLORING, T_LIMIT, T_RECOVERING, T_SOLVER_FAILURE, T_NON_FINITE = range(6)
+
+
+@njit(cache=True)
+def finish(
+    raw: bool,
+    x: np.ndarray,
+    status: int,
+    slack: float,
+    active: bool,
+    A: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    limit_value: float,
+    gamma: float,
+    q: np.ndarray,
+    J: np.ndarray,
+    inverse: np.ndarray,
+    arm: np.ndarray,
+    c: np.ndarray,
+    budget: float,
+    exploring: bool,
+    K: np.ndarray,
+    w_plan: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    out: np.ndarray,
+    qdot: np.ndarray,
+    notes: np.ndarray,
+) -> tuple[int, float]:
+    """The solver's answer to the tick's command: checks, q̇, the budget, the status.
+
+    Args:
+        raw: ``x`` (7,) is the solver's raw answer (NaN: none) to verify as
+            ``planning.solvers._finish`` does; otherwise ``x[:6]``, ``status`` (``S_*``),
+            ``slack`` and ``active`` are an already verified outcome.
+        A, lower, upper, lb, ub, limit_value, gamma: the tick QP.
+        q, J, inverse, arm: the joints, the Jacobian, the damped inverse of S J and the arm's
+            rows (q_lower, q_upper, v_max, S).
+        c: the constants; budget, exploring: from :func:`advance`; K, w_plan: K̂ and the wrench
+            planned on.
+        rings, meta: the state (the pending motions, with a latency).
+        out: (5, 6) rows written: 0 the achieved twist, 1 the predicted wrench; rows 2 (the
+            twist limit) and 4 (the speed bounds) are read.
+        qdot: (n,) written: the command.
+        notes: (6,) written: why the answer changed (``N_*``).
+
+    Returns:
+        (status code ``T_*``, slack).
+    """
+    notes[:] = 0.0
+    twist = np.zeros(6)
+    if raw:
+        finite = True
+        for i in range(N_VARS):
+            if not math.isfinite(x[i]):
+                finite = False
+        if not finite:
+            status = S_FAILED
+            slack = max(0.0, 0.0 - gamma * limit_value)
+        else:
+            violation, row_value, still, scale = kernels.verify(
+                A, lower, upper, lb, ub, A[0, :N_TWIST], gamma, limit_value, x, 1e-9
+            )
+            bound = gamma * limit_value
+            required = max(0.0, row_value - bound)
+            excess = required - still
+            if violation <= FEASIBILITY_TOL and excess <= FEASIBILITY_TOL:
+                twist[:] = x[:N_TWIST]
+                slack = max(x[N_TWIST], required)
+                active = abs(row_value - slack - bound) < 1e-6
+                status = S_OPTIMAL
+            else:
+                twist[:] = scale * x[:N_TWIST]
+                slack = max(0.0, _dot(A[0, :N_TWIST], twist) - bound)
+                status = S_SHRUNK if scale > 0.0 else S_FAILED
+                active = True
+                notes[N_WHY] = 1.0 if violation > FEASIBILITY_TOL else 2.0
+                notes[N_VIOLATION] = violation
+                notes[N_EXCESS] = excess
+                notes[N_SOLVE_SCALE] = scale
+    else:
+        twist[:] = x[:N_TWIST]
+    if status == S_FAILED:
+        qdot[:] = 0.0
+        return T_SOLVER_FAILURE, slack
+
+    # Twist → q̇ (Arm.twist_to_qdot), then scaled into the budget on what the joints achieve.
+    n = q.shape[0]
+    dt = c[C_DT]
+    row_scale = arm[3, :6]
+    scaled = row_scale * twist
+    magnitude = np.max(np.abs(scaled))
+    qdot[:] = 0.0
+    if magnitude > 0.0:
+        direction = _matvec(inverse, scaled / magnitude)
+        room = kernels.joint_room(
+            q, direction, magnitude, dt, np.zeros(n), arm[0], arm[1], arm[2], 1e-12
+        )
+        qdot[:] = room * direction
+    achieved = _matvec(J, qdot)
+    length = _motion_norm(achieved, c[C_LENGTH]) * dt
+    if budget <= 0.0:
+        budget_scale = 0.0 if length > 0.0 else 1.0
+    else:
+        share = budget * c[C_SHARE]
+        budget_scale = 1.0 if length <= share else share / length
+    if budget_scale < 1.0:
+        qdot *= budget_scale
+        achieved = budget_scale * achieved
+        notes[N_BUDGET_SCALE] = budget_scale
+    # The joints may not realise ξ exactly (damping, joint limits): re-check.
+    plan_scale = 1.0
+    finite = True
+    for i in range(6):
+        if not math.isfinite(achieved[i]):
+            finite = False
+    if finite:
+        check = np.zeros(N_VARS)
+        check[:N_TWIST] = achieved
+        plan_scale = kernels.verify(
+            A, lower, upper, lb, ub, A[0, :N_TWIST], gamma, limit_value, check, 1e-9
+        )[3]
+    else:
+        plan_scale = 0.0
+    if plan_scale < 1.0:
+        qdot *= plan_scale
+        achieved = plan_scale * achieved
+        notes[N_PLAN_SCALE] = plan_scale
+    for i in range(n):
+        if not math.isfinite(qdot[i]):
+            finite = False
+    if not finite:
+        return T_NON_FINITE, slack
+    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
+        moved = _motion_norm(achieved, c[C_LENGTH]) * dt
+        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+    out[0] = achieved
+    out[1] = w_plan - _matvec(K, achieved) * dt
+
+    tol = c[C_RECOVERY_TOL] * c[C_W_MAX]
+    limit = out[2]
+    speed = out[4]
+    binds = budget_scale < 1.0
+    for i in range(6):
+        if limit[i] < speed[i] and abs(achieved[i]) >= limit[i] * (1 - 1e-6):
+            binds = True
+    if limit_value < -tol or slack > tol:
+        return T_RECOVERING, slack
+    if active or limit_value < tol or binds:
+        return T_LIMIT, slack
+    return (T_EXPLORING if exploring else T_NORMAL), slack
+
+
+# ---------------------------------------------------------------------------- the Python side
+
+
+def _ring_rows(ring: np.ndarray, meta: np.ndarray, r: int) -> list[np.ndarray]:
+    """Ring r's entries, oldest first (copies)."""
+    head, count = meta[r]
+    return [ring[(head + i) % len(ring)].copy() for i in range(count)]
+
+
+def _fill_ring(ring: np.ndarray, meta: np.ndarray, r: int, rows: Any) -> None:
+    rows = [np.asarray(row, dtype=float).reshape(-1) for row in rows]
+    if len(rows) > len(ring):
+        raise ValueError("more entries than the ring holds")  # pragma: no cover - a bug
+    ring[:] = 0.0
+    for i, row in enumerate(rows):
+        ring[i] = row
+    meta[r] = (0, len(rows))
+
+
+def _pose_row(pose: pin.SE3) -> np.ndarray:
+    return np.concatenate([pose.rotation.reshape(9), pose.translation])
+
+
+def _se3(row: np.ndarray) -> pin.SE3:
+    return pin.SE3(row[:9].reshape(3, 3).copy(), row[9:].copy())
+
+
+class FusedState:
+    """The state the fused tick reads and writes, as arrays (the ``F_*``, ``I_*``, ``V_*``,
+    ``M_*``, ``P_*``, ``R_*`` and ``S_*`` slots of this module), sized for one controller.
+
+    :meth:`load` copies it from the readable parts, :meth:`store` back into them.
+    """
+
+    def __init__(self, manip: SafeManipulator) -> None:
+        c = manip.config
+        a = manip.assumptions
+        est = manip.estimator
+        assert isinstance(est, RecursiveLeastSquares)
+        lag = est._lag
+        caps = {
+            R_BOUND_POSES: (a.window + a.delay, 12),
+            R_PENDING: (max(a.latency, 1), 1),
+            R_READINGS: (max(CHECK_WINDOWS) + 1, 6),
+            R_MEAN_PATH: (max(CHECK_WINDOWS) + 1, 1),
+            R_SAMPLES: (a.window + a.delay, 1),
+            R_LAG_SENSOR: (c.safety.sensor_filter_window, 6),
+            R_LAG_POSE: (c.planning.filter_window, 6),
+            R_LAG_WRENCH: (c.planning.filter_window, 6),
+            R_RLS_SENSOR: (c.safety.sensor_filter_window, 6),
+            R_RLS_POSE: (c.estimator.filter_window, 6),
+            R_RLS_WRENCH: (c.estimator.filter_window, 6),
+            R_RLS_READINGS: (lag + 1, 6),
+            R_RLS_HISTORY: (lag + 1, 12),
+        }
+        self.F = np.zeros(N_FLOATS)
+        self.ints = np.zeros(N_INTS, dtype=np.int64)
+        self.vecs = np.zeros((N_VECS, 6))
+        self.mats = np.zeros((3, 6, 6))
+        self.poses = np.zeros((N_POSES, 12))
+        self.rings = tuple(np.zeros(caps[r]) for r in range(N_RINGS))
+        self.meta = np.zeros((N_RINGS, 2), dtype=np.int64)
+        self.sums = np.zeros((len(_MA_RINGS), 6))
+
+    # The readable parts' private state is read and written here, and only here: the two
+    # descriptions of one state, kept next to each other (tests/test_fused.py checks the round
+    # trip on every shipped problem).
+
+    def load(self, manip: SafeManipulator) -> None:
+        """Copy the readable parts' state into the arrays."""
+        F, ints, vecs, mats, poses, rings, meta = (
+            self.F,
+            self.ints,
+            self.vecs,
+            self.mats,
+            self.poses,
+            self.rings,
+            self.meta,
+        )
+        bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
+        est = manip.estimator
+        assert isinstance(est, RecursiveLeastSquares)
+        assert bound._last_pose is not None
+        assert monitor._last_pose is not None
+        assert energy._last is not None
+        assert est._reference is not None
+        F[F_VALUE], F[F_FRESH], F[F_UNSEEN] = bound.value, bound.fresh, bound.unseen
+        F[F_PATH] = monitor._path
+        F[F_ENERGY] = energy.energy
+        F[F_ALPHA] = manip.alpha
+        F[F_RESIDUAL] = est._residual
+        d = est.detector
+        F[F_RES_POWER], F[F_SIG_POWER], F[F_NOISE_POWER] = (
+            d.residual_power,
+            d.signal_power,
+            d.noise_power,
+        )
+        F[F_EXC_LEVEL] = est._excitation_level
+        ints[I_REJECTED] = manip._rejected
+        ints[I_TICKS] = manip._ticks
+        ints[I_RLS_TICK] = est._tick
+        ints[I_UPDATES] = est._updates
+        ints[I_EXPLORE_UNTIL] = est._explore_until
+        ints[I_FLUSH_UNTIL] = est._flush_until
+        ints[I_GATED] = d.gated
+        ints[I_CHANGES] = est.changes
+        ints[I_HAS_READING] = manip._last_reading is not None
+        vecs[:] = 0.0
+        vecs[V_LAST_WRENCH] = manip._last_wrench
+        if manip._last_reading is not None:
+            vecs[V_LAST_READING] = manip._last_reading
+        vecs[V_LEAD] = lag._lead
+        vecs[V_POSE_NOW] = est._pose_now
+        vecs[V_POSE_FILTERED] = est._pose_filtered
+        vecs[V_ENERGY_WRENCH] = energy._last[1]
+        vecs[V_SCALE] = est._scale
+        excitation = est._excitation
+        if isinstance(excitation, MultiSine):
+            vecs[V_DISPLACEMENT] = excitation._displacement
+            vecs[V_OMEGA] = excitation._omega
+        mats[M_P] = est.filter.P
+        mats[M_THETA] = est.filter.theta
+        mats[M_K] = est._K
+        poses[P_BOUND] = _pose_row(bound._last_pose)
+        poses[P_MONITOR] = _pose_row(monitor._last_pose)
+        poses[P_ENERGY] = _pose_row(energy._last[0])
+        poses[P_LAG_REF] = 0.0 if lag._reference is None else _pose_row(lag._reference)
+        poses[P_RLS_REF] = _pose_row(est._reference)
+        trail = manip.trail
+        last = trail._trail[-1] if trail._trail else trail._start
+        assert last is not None
+        poses[P_TRAIL] = _pose_row(last)
+        poses[P_GOAL] = _pose_row(manip.goal)
+        pairs = zip(bound._rotations, bound._translations, strict=True)
+        _fill_ring(rings[R_BOUND_POSES], meta, R_BOUND_POSES, [np.concatenate(p) for p in pairs])
+        _fill_ring(rings[R_PENDING], meta, R_PENDING, [[v] for v in bound._pending])
+        _fill_ring(rings[R_READINGS], meta, R_READINGS, monitor._readings)
+        _fill_ring(rings[R_MEAN_PATH], meta, R_MEAN_PATH, [[v] for v in monitor._mean_path])
+        _fill_ring(rings[R_SAMPLES], meta, R_SAMPLES, [[v] for v in monitor._samples])
+        averages = (*_lag_averages(lag), *_rls_averages(est))
+        for s, (r, average) in enumerate(zip(_MA_RINGS, averages, strict=True)):
+            _fill_ring(rings[r], meta, r, average._samples)
+            self.sums[s] = average._sum
+        _fill_ring(rings[R_RLS_READINGS], meta, R_RLS_READINGS, est._readings)
+        history = [np.concatenate([pose, wrench]) for pose, wrench in est._history]
+        _fill_ring(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, history)
+
+    def store(self, manip: SafeManipulator) -> None:
+        """Copy the arrays back into the readable parts."""
+        F, ints, vecs, mats, poses, rings, meta = (
+            self.F,
+            self.ints,
+            self.vecs,
+            self.mats,
+            self.poses,
+            self.rings,
+            self.meta,
+        )
+        bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
+        est = manip.estimator
+        assert isinstance(est, RecursiveLeastSquares)
+        bound.value, bound.fresh, bound.unseen = (
+            float(F[F_VALUE]),
+            float(F[F_FRESH]),
+            float(F[F_UNSEEN]),
+        )
+        monitor._path = float(F[F_PATH])
+        energy.energy = float(F[F_ENERGY])
+        manip.alpha = float(F[F_ALPHA])
+        est._residual = float(F[F_RESIDUAL])
+        d = est.detector
+        d.residual_power = float(F[F_RES_POWER])
+        d.signal_power = float(F[F_SIG_POWER])
+        d.noise_power = float(F[F_NOISE_POWER])
+        est._excitation_level = float(F[F_EXC_LEVEL])
+        manip._rejected = int(ints[I_REJECTED])
+        manip._ticks = int(ints[I_TICKS])
+        est._tick = int(ints[I_RLS_TICK])
+        est._updates = int(ints[I_UPDATES])
+        est._explore_until = int(ints[I_EXPLORE_UNTIL])
+        est._flush_until = int(ints[I_FLUSH_UNTIL])
+        d.gated = int(ints[I_GATED])
+        est.changes = int(ints[I_CHANGES])
+        manip._last_wrench = vecs[V_LAST_WRENCH].copy()
+        if ints[I_HAS_READING]:
+            manip._last_reading = vecs[V_LAST_READING].copy()
+        lag._lead = vecs[V_LEAD].copy()
+        est._pose_now = vecs[V_POSE_NOW].copy()
+        est._pose_filtered = vecs[V_POSE_FILTERED].copy()
+        est.filter.P = mats[M_P].copy()
+        est.filter.theta = mats[M_THETA].copy()
+        est._K = mats[M_K].copy()
+        manip._psd_cache = None
+        bound._last_pose = _se3(poses[P_BOUND])
+        monitor._last_pose = _se3(poses[P_MONITOR])
+        energy._last = (_se3(poses[P_ENERGY]), vecs[V_ENERGY_WRENCH].copy())
+        rows = _ring_rows(rings[R_BOUND_POSES], meta, R_BOUND_POSES)
+        bound._rotations.clear()
+        bound._rotations.extend(row[:9] for row in rows)
+        bound._translations.clear()
+        bound._translations.extend(row[9:] for row in rows)
+        bound._pending.clear()
+        bound._pending.extend(float(v[0]) for v in _ring_rows(rings[R_PENDING], meta, R_PENDING))
+        monitor._readings.clear()
+        monitor._readings.extend(_ring_rows(rings[R_READINGS], meta, R_READINGS))
+        monitor._mean_path.clear()
+        monitor._mean_path.extend(
+            float(v[0]) for v in _ring_rows(rings[R_MEAN_PATH], meta, R_MEAN_PATH)
+        )
+        monitor._samples.clear()
+        monitor._samples.extend(float(v[0]) for v in _ring_rows(rings[R_SAMPLES], meta, R_SAMPLES))
+        averages = (*_lag_averages(lag), *_rls_averages(est))
+        for s, (r, average) in enumerate(zip(_MA_RINGS, averages, strict=True)):
+            average._samples.clear()
+            average._samples.extend(_ring_rows(rings[r], meta, r))
+            average._sum = self.sums[s].copy()
+        est._readings.clear()
+        est._readings.extend(_ring_rows(rings[R_RLS_READINGS], meta, R_RLS_READINGS))
+        est._history.clear()
+        est._history.extend(
+            (row[:6], row[6:]) for row in _ring_rows(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY)
+        )
+
+
+def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
+    c = manip.config
+    a = manip.assumptions
+    est = manip.estimator
+    assert isinstance(est, RecursiveLeastSquares)
+    robot = manip.robot
+    values = {
+        C_DT: c.dt,
+        C_W_MAX: a.w_max,
+        C_LENGTH: a.limit_length,
+        C_KBAR: a.stiffness_bound,
+        C_NOISE: a.noise_bound,
+        C_WINDOW: a.window,
+        C_DELAY: a.delay,
+        C_ENV_SPEED: a.environment_speed,
+        C_LATENCY: a.latency,
+        C_SHARE: manip.bound.share,
+        C_W_LIM: (1.0 - c.planning.safety_margin) * c.safety.w_max,
+        C_SPIKE: c.guard.max_wrench_jump,
+        C_SPIKE_ARM: SPIKE_MOMENT_ARM,
+        C_SPIKE_TICKS: MAX_SPIKE_TICKS,
+        C_RANGE: c.guard.sensor_range,
+        C_MAX_ANGLE: MAX_JOINT_ANGLE,
+        C_PAPER_METRIC: c.planning.metric == "paper",
+        C_ALPHA_RATE: ALPHA_RATE,
+        C_LAG_ACTIVE: manip._lag._active,
+        C_RLS_LAG: est._lag,
+        C_WARMUP: est._warmup,
+        C_SETTLE: est._settle,
+        C_FLUSH: est.detector.flush,
+        C_THRESHOLD: est.detector.threshold,
+        C_RATE: est.detector.rate,
+        C_FORGETTING: est.filter.forgetting,
+        C_P0: est.filter.p0,
+        C_RLS_ALPHA: est._alpha,
+        C_EXPLORE_SPEED: c.estimator.explore_speed,
+        C_CLASSIFY_EVERY: manip._classify_every,
+        C_EXC_KIND: est._excitation is not None,
+        C_EXC_FLOOR: c.excitation.floor,
+        C_EXC_RATE: EXCITATION_RATE,
+        C_GOAL_TOL: c.planning.goal_tolerance,
+        C_TRAIL_SPACING: manip.trail._spacing,
+        C_DAMP_THRESHOLD: robot.damping_threshold,
+        C_MAX_DAMPING: robot.max_damping,
+        C_RECOVERY_TOL: RECOVERY_TOL,
+        C_DAQP: daqp,
+    }
+    params = np.zeros(N_PARAMS)
+    for slot, value in values.items():
+        params[slot] = float(value)
+    return params
+
+
+_SOLVE_STATUS = {
+    SolveStatus.OPTIMAL: S_OPTIMAL,
+    SolveStatus.SHRUNK: S_SHRUNK,
+    SolveStatus.FAILED: S_FAILED,
+}
+
+
+class FusedTick:
+    """The fused tick of one :class:`~safe_manip.SafeManipulator` (see the module docstring).
+
+    :meth:`step` returns the tick's :class:`~safe_manip.StepResult`, or ``None`` when this tick
+    belongs to the readable path (the state is then back in the readable parts).
+    """
+
+    def __init__(self, manip: SafeManipulator) -> None:
+        self.manip = manip
+        robot = manip.robot
+        self.state = FusedState(manip)
+        self.active = False  #: whether the state lives in the arrays (this tick runs fused)
+        self._model, self._data, self._frame = robot.model, robot.data, robot.tool_frame_id
+        self._n = robot.n_joints
+        self._arm = np.zeros((4, max(self._n, 6)))
+        self._arm[0, : self._n] = robot.q_lower
+        self._arm[1, : self._n] = robot.q_upper
+        self._arm[2, : self._n] = robot.v_max
+        self._arm[3, :6] = robot._row_scale
+        self._arm_rows = np.ascontiguousarray(self._arm[:, : self._n]) if self._n < 6 else self._arm
+        c = manip.config
+        p = c.planning
+        gamma = 1.0 if p.barrier_gamma is None else p.barrier_gamma
+        self._gamma = gamma
+        self._qp = np.array(
+            [
+                c.dt,
+                p.max_linear_speed,
+                p.max_angular_speed,
+                1.0,
+                p.kappa,
+                p.regularization,
+                p.task_gain,
+                p.slack_weight,
+                (1.0 - p.safety_margin) * c.safety.w_max,
+                c.safety.limit_length,
+                c.safety.w_max,
+                gamma,
+                p.wrench_trust_region,
+                JOINT_ROW_MARGIN,
+            ]
+        )
+        self._out = np.zeros((5, 6))
+        self._out[4] = manip._speed
+        self._flags = np.zeros(4, dtype=np.int64)
+        self._notes = np.zeros(6)
+        solver = manip.planner.solver  # type: ignore[attr-defined]
+        self._daqp = type(solver) is DaqpWorkspace and not solver.settings and _daqp is not None
+        self._solver: TickSolver = solver
+        self.constants = _constants(manip, self._daqp)
+
+    @staticmethod
+    def supports(manip: SafeManipulator) -> bool:
+        """Whether ``manip``'s configuration is the one this module fuses."""
+        planner, est, robot = manip.planner, manip.estimator, manip.robot
+        return (
+            type(planner) is QPPlanner
+            and planner.compiled
+            and type(est) is RecursiveLeastSquares
+            and est._projection == "none"
+            and (est._excitation is None or type(est._excitation) is MultiSine)
+            and (robot.n_joints == 6 or robot.posture_gain == 0.0)
+            and robot.n_joints >= 6
+        )
+
+    def _steady(self) -> bool:
+        """Whether the controller is in the steady state the fused tick runs."""
+        m = self.manip
+        est = m.estimator
+        check = m.lag_check
+        return bool(
+            (check is None or (check.done and not check.failed))
+            and est.ready
+            and not m._retracing
+            and m.monitor.failed is None
+            and m._last_wrench is not None
+            and m.bound._last_pose is not None
+            and m.monitor._last_pose is not None
+            and m.energy._last is not None
+            and est._reference is not None  # type: ignore[attr-defined]
+            and (m.trail._trail or m.trail._start is not None)
+            and math.isfinite(m.bound.value)
+        )
+
+    def load(self) -> None:
+        """Take the state over from the readable parts."""
+        self.state.load(self.manip)
+        self.active = True
+        est = self.manip.estimator
+        # The filter works on the arrays themselves meanwhile (its uncertainty stays current).
+        est.filter.P = self.state.mats[M_P]  # type: ignore[attr-defined]
+        est.filter.theta = self.state.mats[M_THETA]  # type: ignore[attr-defined]
+
+    def _publish(self, K: np.ndarray) -> None:
+        """Keep what the readable parts show in public current while the arrays hold the state:
+        the energy, the bound, α̂, K̂ and the estimator's counters."""
+        m, F, ints = self.manip, self.state.F, self.state.ints
+        est = m.estimator
+        m.energy.energy = float(F[F_ENERGY])
+        m.bound.value = float(F[F_VALUE])
+        m.alpha = float(F[F_ALPHA])
+        est._K = K  # type: ignore[attr-defined]
+        est._updates = int(ints[I_UPDATES])  # type: ignore[attr-defined]
+        est._explore_until = int(ints[I_EXPLORE_UNTIL])  # type: ignore[attr-defined]
+        est._residual = float(F[F_RESIDUAL])  # type: ignore[attr-defined]
+        est.changes = int(ints[I_CHANGES])  # type: ignore[attr-defined]
+        est._excitation_level = float(F[F_EXC_LEVEL])  # type: ignore[attr-defined]
+
+    def store(self) -> None:
+        """Hand the state back to the readable parts."""
+        if self.active:
+            self.state.store(self.manip)
+            self.active = False
+
+    def step(self, q: Any, wrench: Any) -> StepResult | None:
+        """This tick, fused; ``None`` if it belongs to the readable path."""
+        if not self.active:
+            if not self._steady():
+                return None
+            self.load()
+        n = self._n
+        if not (
+            type(q) is np.ndarray
+            and q.dtype == np.float64
+            and q.shape == (n,)
+            and q.flags.c_contiguous
+            and type(wrench) is np.ndarray
+            and wrench.dtype == np.float64
+            and wrench.shape == (6,)
+            and wrench.flags.c_contiguous
+        ):
+            self.store()
+            return None
+        J = pin.computeFrameJacobian(
+            self._model, self._data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        placement = pin.updateFramePlacement(self._model, self._data, self._frame)
+        R, p = placement.rotation, placement.translation
+        s = self.state
+        out, flags, c = self._out, self._flags, self.constants
+        answer = advance(
+            q,
+            R,
+            p,
+            J,
+            wrench,
+            s.F,
+            s.ints,
+            s.vecs,
+            s.mats,
+            s.poses,
+            s.rings,
+            s.meta,
+            s.sums,
+            c,
+            self._qp,
+            self._arm_rows,
+            out,
+            flags,
+        )
+        code, budget, alpha, task_error, limit_value, inverse, P, q_cost, A = answer[:9]
+        lower, upper, lb, ub = answer[9:13]
+        if code == ADVANCE_READABLE:
+            self.store()
+            return None
+        m = self.manip
+        K = s.mats[M_K].copy()
+        self._publish(K)
+        w_plan = out[0].copy()
+        pose = None
+        if flags[G_TRAIL]:
+            pose = pin.SE3(R.copy(), p.copy())
+            m.trail._trail.append(pose)
+        if flags[G_CLASSIFY]:
+            pose = pose or pin.SE3(R.copy(), p.copy())
+            m.atlas.update(pose, K, w_plan.copy())
+        region = m.atlas.active
+        w_max = c[C_W_MAX]
+        info: dict[str, Any] = {
+            "alpha": float(alpha),
+            "wrench_ratio": float(s.F[F_READING_NORM]) / w_max,
+            "wrench_bound": float(s.F[F_VALUE]) / w_max,
+            "task_error": float(task_error),
+            "constraint": region.constraint if region is not None else None,
+        }
+        if code == ADVANCE_GOAL:
+            self._commit_still()
+            return _FusedResult(
+                np.zeros(n), np.zeros(6), Status.GOAL_REACHED, w_plan, K.copy(), **info
+            )
+
+        error = out[1].copy()
+        tick = _LazyTick(
+            P,
+            q_cost,
+            A,
+            lower,
+            upper,
+            lb,
+            ub,
+            error,
+            w_plan,
+            alpha=alpha,
+            limit_value=limit_value,
+            qp=self._qp,
+        )
+        message = ""
+        if self._daqp:
+            P_y, q_y, rows, up, low, d = answer[13:]
+            start = time.perf_counter()
+            try:
+                x, _, flag, _ = _daqp.solve(P_y, q_y, rows, up, low)
+            except Exception as exc:  # never let a backend error reach the control loop
+                x, flag, message = None, 0, f"daqp raised {exc!r}"
+            solve_time = time.perf_counter() - start
+            if x is not None and flag < 1:
+                message = f"daqp exit flag {flag}"
+            x_answer = np.asarray(x, dtype=float) / d if x is not None and flag >= 1 else _NAN7
+            raw, status, slack, active = True, S_OPTIMAL, 0.0, False
+        else:
+            outcome: SolveOutcome = self._solver.solve(tick.problem)
+            x_answer = np.append(outcome.twist, 0.0)
+            raw = False
+            status = _SOLVE_STATUS[outcome.status]
+            slack, active = float(outcome.slack), bool(outcome.limit_active)
+            message, solve_time = outcome.message, outcome.solve_time
+        qdot = np.zeros(n)
+        notes = self._notes
+        code, slack = finish(
+            raw,
+            x_answer,
+            status,
+            slack,
+            active,
+            A,
+            lower,
+            upper,
+            lb,
+            ub,
+            limit_value,
+            self._gamma,
+            q,
+            J,
+            inverse,
+            self._arm_rows,
+            c,
+            budget,
+            bool(flags[G_EXPLORING]),
+            K,
+            w_plan,
+            s.rings,
+            s.meta,
+            out,
+            qdot,
+            notes,
+        )
+        if raw and notes[N_WHY]:
+            why = (
+                f"answer violated constraints by {notes[N_VIOLATION]:.3g}"
+                if notes[N_WHY] == 1.0
+                else f"answer needs {notes[N_EXCESS]:.3g} N more slack than standing still"
+            )
+            message = f"{why}; scaled by {notes[N_SOLVE_SCALE]:.3g}"
+        elif raw and code == T_SOLVER_FAILURE and not message:
+            message = "solver returned no finite solution"
+        info["problem"] = tick
+        info["solve_time"] = solve_time
+        if code == T_SOLVER_FAILURE:
+            self._commit_still()
+            return _FusedResult(
+                np.zeros(n),
+                np.zeros(6),
+                Status.HOLD_SOLVER_FAILURE,
+                w_plan,
+                K.copy(),
+                message=message or "solver failed: holding still",
+                **info,
+            )
+        if code == T_NON_FINITE:
+            self._commit_still()
+            return _FusedResult(
+                np.zeros(n),
+                np.zeros(6),
+                Status.HOLD_SOLVER_FAILURE,
+                np.zeros(6),
+                K.copy(),
+                message="non-finite command",
+                **info,
+            )
+        if notes[N_BUDGET_SCALE]:
+            scale = notes[N_BUDGET_SCALE]
+            message = message or f"twist scaled by {scale:.6g} into the safety budget"
+        if notes[N_PLAN_SCALE]:
+            scale = notes[N_PLAN_SCALE]
+            message = message or f"achieved twist scaled by {scale:.3g} to respect the limit"
+        return _FusedResult(
+            qdot,
+            out[0].copy(),
+            _STATUSES[code],
+            out[1].copy(),
+            K.copy(),
+            slack=float(slack),
+            message=message,
+            **info,
+        )
+
+    def _commit_still(self) -> None:
+        """WrenchBound.commit(0) on the arrays (a tick that holds still)."""
+        if self.constants[C_LATENCY] > 0.0:
+            ring, meta = self.state.rings[R_PENDING], self.state.meta
+            head, count = meta[R_PENDING]
+            cap = len(ring)
+            if count == cap:
+                ring[head] = 0.0
+                meta[R_PENDING, 0] = (head + 1) % cap
+            else:
+                ring[(head + count) % cap] = 0.0
+                meta[R_PENDING, 1] = count + 1
+
+
+_STATUSES = {
+    T_NORMAL: Status.NORMAL,
+    T_EXPLORING: Status.EXPLORING,
+    T_LIMIT: Status.LIMIT_ACTIVE,
+    T_RECOVERING: Status.RECOVERING,
+}
+
+_NAN7 = np.full(N_VARS, np.nan)  # (writeable: a read-only array is another numba type)
+
+
+class _LazyTick:
+    """The tick's ``TickQP``, built on first use (a solver wrapper or an observer asking)."""
+
+    __slots__ = ("_args", "_tick", "alpha")
+
+    def __init__(self, *arrays: Any, alpha: float, limit_value: float, qp: np.ndarray) -> None:
+        P, q_cost, A, lower, upper, lb, ub, error, wrench = arrays
+        self.alpha = alpha if math.isfinite(alpha) and alpha > 0.0 else DEFAULT_ALPHA
+        self._args = (P, q_cost, A, lower, upper, lb, ub, error, wrench, limit_value, qp)
+        self._tick: TickQP | None = None
+
+    @property
+    def problem(self) -> TickQP:
+        if self._tick is None:
+            P, q_cost, A, lower, upper, lb, ub, error, wrench, limit_value, qp = self._args
+            n_rows = A.shape[0] - 1 - N_TWIST
+            self._tick = TickQP(
+                P,
+                q_cost,
+                Rows(A, lower, upper),
+                lb,
+                ub,
+                alpha=float(self.alpha),
+                pose_error=error,
+                wrench=wrench,
+                wrench_limit=float(qp[8]),
+                limit_value=float(limit_value),
+                limit_row=A[0, :N_TWIST],
+                wrench_rate=A[1 : 1 + N_TWIST, :N_TWIST],
+                trust=float(qp[12]),
+                gamma=float(qp[11]),
+                part_rows={
+                    "wrench_limit": slice(0, 1),
+                    "trust_region": slice(1, 1 + N_TWIST),
+                    "joint_limits": slice(1 + N_TWIST, 1 + N_TWIST + n_rows),
+                },
+            )
+        return self._tick
+
+
+class _FusedResult(StepResult):
+    """A :class:`StepResult` whose ``problem`` (the tick's ``TickQP``) is built when read."""
+
+    @property  # type: ignore[override]
+    def problem(self) -> TickQP | None:
+        value = self.__dict__.get("_problem")
+        return value.problem if isinstance(value, _LazyTick) else value
+
+    @problem.setter
+    def problem(self, value: Any) -> None:
+        self.__dict__["_problem"] = value
+
+
+def _lag_averages(lag: Any) -> tuple[Any, Any, Any]:
+    return lag._sensor, lag._pose, lag._wrench
+
+
+def _rls_averages(est: RecursiveLeastSquares) -> tuple[Any, Any, Any]:
+    f = est._filters
+    return f._sensor, f._pose, f._wrench

@@ -1,0 +1,251 @@
+"""The fused compiled tick (safe_manip.fused) against the readable tick it replaces.
+
+The readable stages of ``SafeManipulator.step`` are the reference: both controllers are fed the
+same recorded ticks (joint angles and readings of a closed-loop run) and must command the same
+q̇ with the same status on every tick — to 1e-9 with DAQP's exact solve, to OSQP's tolerance
+with OSQP — while the fused path really runs (it is checked to carry most ticks).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import safe_manip as sm
+from safe_manip import fused, kernels
+from safe_manip.validation.campaign import FailingSolver
+
+PROBLEMS = sorted((Path(__file__).resolve().parent.parent / "problems").glob("*.toml"))
+
+
+def _controller(problem: sm.ManipulationProblem, backend: str, *, fused_tick: bool, **kw):
+    robot = problem.make_robot()
+    config = problem.controller.replace(planning={"solver": backend})
+    manip = sm.SafeManipulator(robot, problem.task_frame(robot) * problem.goal, config, **kw)
+    if not fused_tick:
+        manip.fused = None
+    return manip
+
+
+_RECORDINGS: dict[tuple[str, str], sm.Episode] = {}
+
+
+def _recording(path: Path, solver: str) -> sm.Episode:
+    """A closed-loop run of the problem (the joint angles and readings the controller got)."""
+    key = (str(path), solver)
+    if key not in _RECORDINGS:
+        problem = sm.load_problem(path)
+        _RECORDINGS[key] = sm.simulate(problem, solver=solver, stop_at_goal=False)
+    return _RECORDINGS[key]
+
+
+def _replay(problem, episode, solver, tol, **kw) -> tuple[int, float]:
+    """Feed both controllers the recording; return (fused ticks, max |Δq̇|)."""
+    fast = _controller(problem, solver, fused_tick=True, **kw)
+    slow = _controller(problem, solver, fused_tick=False, **kw)
+    worst, carried = 0.0, 0
+    for k in range(len(episode)):
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        carried += fast.fused is not None and fast.fused.active
+        difference = float(np.max(np.abs(a.qdot - b.qdot)))
+        assert a.status == b.status, f"tick {k}: {a.status} vs {b.status} ({a.message!r})"
+        assert difference <= tol, f"tick {k}: q̇ differs by {difference:.3g}"
+        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-6, atol=1e-6)
+        worst = max(worst, difference)
+    return carried, worst
+
+
+@pytest.mark.parametrize("path", PROBLEMS, ids=[p.stem for p in PROBLEMS])
+def test_fused_tick_commands_what_the_readable_tick_does(path: Path) -> None:
+    problem = sm.load_problem(path)
+    if _controller(problem, "daqp", fused_tick=True).fused is None:
+        # the Panda's null-space posture motion is not fused: it runs the readable tick
+        assert problem.make_robot().n_joints > 6
+        return
+    episode = _recording(path, "daqp")
+    carried, _ = _replay(problem, episode, "daqp", 1e-9)
+    moving = int(np.sum(episode.status != "probing"))
+    assert carried >= 0.9 * moving, f"the fused path carried {carried} of {moving} ticks"
+
+
+@pytest.mark.parametrize(
+    "name", ["triangle_goal_b", pytest.param("membrane", marks=pytest.mark.slow)]
+)
+def test_fused_tick_with_osqp_agrees_to_its_tolerance(name: str) -> None:
+    path = next(p for p in PROBLEMS if p.stem == name)
+    problem = sm.load_problem(path)
+    carried, _ = _replay(problem, _recording(path, "daqp"), "osqp", 1e-5)
+    assert carried > 1000
+
+
+def test_a_failing_solver_wrapper_keeps_the_fused_path() -> None:
+    """Fault wrappers see the tick's TickQP and answer it; the trial stays compiled."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+
+    def wrapped(seed: int) -> FailingSolver:
+        solver = FailingSolver(
+            sm.planning.solvers.DaqpWorkspace(), 0.2, np.random.default_rng(seed)
+        )
+        return solver
+
+    fast_solver, slow_solver = wrapped(3), wrapped(3)
+    fast = _controller(problem, "daqp", fused_tick=True, solver=fast_solver)
+    slow = _controller(problem, "daqp", fused_tick=False, solver=slow_solver)
+    assert fast.fused is not None
+    failures = carried = 0
+    for k in range(len(episode)):
+        for solver in (fast_solver, slow_solver):
+            solver.failing = bool(solver.rng.random() < solver.probability)
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        carried += fast.fused.active
+        failures += a.status is sm.Status.HOLD_SOLVER_FAILURE
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+    assert failures > 100
+    assert carried > 3000
+
+
+def test_a_spike_hands_the_tick_to_the_readable_path_and_back() -> None:
+    path = next(p for p in PROBLEMS if p.stem == "membrane")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    spikes = {2000: 50.0, 2001: 50.0, 2600: np.nan}  # two spiking readings, one NaN
+    handed = []
+    for k in range(len(episode)):
+        wrench = episode.wrench[k].copy()
+        if k in spikes:
+            wrench[0] += spikes[k]
+        before = fast.fused.active
+        a = fast.step(episode.q[k], wrench)
+        b = slow.step(episode.q[k], wrench)
+        if before and not fast.fused.active:
+            handed.append(k)
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        assert a.message == b.message, k
+    assert handed == [2000, 2600]
+    assert fast.fused.active  # and taken back over afterwards
+
+
+def test_the_problem_is_built_on_demand_and_equals_the_readable_one() -> None:
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    for k in range(2500):
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+    assert fast.fused.active
+    assert "_problem" in a.__dict__
+    tick, reference = a.problem, b.problem
+    assert isinstance(tick, sm.planning.TickQP)
+    for name in ("P", "q", "G", "h", "lb", "ub"):
+        np.testing.assert_allclose(getattr(tick, name), getattr(reference, name), atol=1e-9)
+    assert tick.part_rows == reference.part_rows
+
+
+def test_store_and_load_leave_the_controller_as_it_was() -> None:
+    """Handing the state back and forth every tick changes nothing."""
+    path = next(p for p in PROBLEMS if p.stem == "regions")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    for k in range(len(episode)):
+        if fast.fused.active and k % 7 == 0:
+            fast.fused.store()  # the next tick loads it again
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+    assert fast.atlas.labels == slow.atlas.labels
+    assert fast.energy.energy == pytest.approx(slow.energy.energy, rel=1e-9)
+
+
+def test_the_public_state_stays_current_while_fused() -> None:
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    for k in range(3000):
+        fast.step(episode.q[k], episode.wrench[k])
+        slow.step(episode.q[k], episode.wrench[k])
+    assert fast.fused.active
+    assert fast.energy.energy == pytest.approx(slow.energy.energy, rel=1e-9)
+    assert fast.bound.value == pytest.approx(slow.bound.value, rel=1e-9)
+    assert fast.alpha == pytest.approx(slow.alpha, rel=1e-9)
+    np.testing.assert_allclose(fast.estimator.stiffness, slow.estimator.stiffness, rtol=1e-9)
+    assert fast.estimator.uncertainty == pytest.approx(slow.estimator.uncertainty, rel=1e-9)
+    assert (fast.estimator.ready, fast.estimator.exploring, fast.estimator.settled) == (
+        slow.estimator.ready,
+        slow.estimator.exploring,
+        slow.estimator.settled,
+    )
+
+
+def test_other_configurations_run_the_readable_tick() -> None:
+    robot = sm.Puma560()
+    goal = robot.fk(robot.qn)
+    for change in (
+        {"planning": {"compiled": False}},
+        {"planning": {"planner": "potential"}},
+        {"estimator": {"kind": "probe"}},
+        {"estimator": {"projection": "psd"}},
+        {"excitation": {"kind": "prbs"}},
+    ):
+        config = sm.ControllerConfig().replace(**change)
+        assert sm.SafeManipulator(robot, goal, config).fused is None, change
+    assert sm.SafeManipulator(robot, goal).fused is not None
+
+
+# ---------------------------------------------------------------------------- the kernels
+
+rotations = st.tuples(
+    st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(0.0, np.pi)
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(rotations)
+def test_log3_and_exp3_are_pinocchios(r) -> None:
+    axis = np.array(r[:3])
+    if np.linalg.norm(axis) < 1e-6:
+        axis = np.array([0.0, 0.0, 1.0])
+    v = axis / np.linalg.norm(axis) * r[3]
+    np.testing.assert_allclose(fused.exp3(v), pin.exp3(v), atol=1e-15)
+    R = pin.exp3(v)
+    np.testing.assert_allclose(fused.log3(R), pin.log3(R), atol=1e-11)
+    np.testing.assert_allclose(pin.exp3(fused.log3(R)), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-6, 1e-3, 0.5, 3.0, np.pi - 1e-3, np.pi])
+def test_log3_at_the_edges(angle: float) -> None:
+    v = angle * np.array([0.6, -0.48, 0.64])
+    R = pin.exp3(v)
+    np.testing.assert_allclose(pin.exp3(fused.log3(R)), R, atol=1e-12)
+    if angle < np.pi - 1e-6:  # at exactly π the two opposite vectors are the same rotation
+        np.testing.assert_allclose(fused.log3(R), pin.log3(R), atol=1e-10)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 10_000), st.floats(-2.0, 2.0))
+def test_positive_definite_is_the_sign_of_the_smallest_eigenvalue(seed: int, shift: float) -> None:
+    A = np.random.default_rng(seed).normal(size=(6, 6))
+    M = A @ A.T / 6.0 + shift * np.eye(6)
+    smallest = np.linalg.eigvalsh(M)[0]
+    if abs(smallest) > 1e-9:
+        assert kernels.positive_definite(M) == (smallest > 0.0)
+    assert not kernels.positive_definite(np.full((6, 6), np.nan))
