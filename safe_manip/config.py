@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 from .exceptions import InvalidArgumentError
 
 PLANNERS = ("qp", "potential")
-ESTIMATORS = ("rls", "probe")
+ESTIMATORS = ("rls", "probe", "tracking")
 EXCITATIONS = ("multisine", "prbs", "axis", "none")
 PROJECTIONS = ("none", "symmetric", "psd")
 PLANNING_METRICS = ("fixed", "paper")

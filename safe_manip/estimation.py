@@ -665,6 +665,10 @@ def make_estimator(config: ControllerConfig) -> StiffnessEstimator:
     """The estimator that ``config.estimator.kind`` names (``"rls"`` or ``"probe"``)."""
     if config.estimator.kind == "probe":
         return ProbeEstimator(config)
+    if config.estimator.kind == "tracking":
+        from .tracking import TrackingEstimator  # builds on this module
+
+        return TrackingEstimator(config)
     return RecursiveLeastSquares(config, projection=config.estimator.projection)
 
 

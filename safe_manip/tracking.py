@@ -1,0 +1,306 @@
+"""Tracking a stiffness that changes along the path (draft)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pinocchio as pin
+
+from .config import ControllerConfig
+from .estimation import (
+    EXCITATION_RATE,
+    FIT_TIME_CONSTANT,
+    ChangeDetector,
+    StiffnessEstimator,
+    WarmupPolicy,
+    _Filters,
+    _MovingAverage,
+    motion_increment,
+    small_motion,
+)
+from .exploration import Excitation, adaptive_scale, make_excitation
+from .spatial import stiffness_alpha
+
+#: Prior covariance p₁ of the gradient's parameters (in the filter's units).
+GRADIENT_PRIOR = 1.0
+#: Length [excitation amplitudes] over which the path coordinate σ changes by 1.
+PATH_SCALE = 20.0
+#: Ticks over which the path direction u is the net motion.
+DIRECTION_TICKS = 250
+#: Net motion [excitation amplitudes] below which the path direction is not updated.
+DIRECTION_MIN = 8.0
+#: Travel [excitation amplitudes] over which old data are discounted by e.
+TRAVEL_MEMORY = 60.0
+
+
+#: Ticks between the estimate now and the one the drift term of the band compares it with.
+DRIFT_TICKS = 300
+#: Coverage factor κ of the band (calibrated in closed loop, tests/test_tracking.py).
+BAND_FACTOR = 1.5
+#: Fraction of the excitation kept at the wrench limit: the QP keeps only what the limit allows.
+LIMIT_FLOOR = 0.5
+
+
+def axis_errors(estimate: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Per-axis relative error (6,): the column norms of D(K̂ − K)D / ‖D K D‖_F.
+
+    D is :func:`~safe_manip.estimation.stiffness_error`'s scaling (α of the true K); the
+    squares of the six entries add up to that error squared. Column j is the error of the
+    wrench response to a unit (D-scaled) motion along axis j.
+    """
+    alpha = stiffness_alpha(true)
+    if not np.isfinite(alpha):
+        alpha = 1.0
+    d = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
+    scale = max(float(np.linalg.norm(d[:, None] * true * d)), 1e-12)
+    return np.linalg.norm(d[:, None] * (estimate - true) * d, axis=0) / scale
+
+
+class PathRls:
+    r"""RLS on y = Θ₀ᵀ x + σ Θ₁ᵀ x: a stiffness linear in the path coordinate σ.
+
+    Args:
+        p0: initial (and reset) covariance p₀ I.
+    """
+
+    def __init__(self, p0: float = 1e2) -> None:
+        self.p0 = p0
+        self.p1 = GRADIENT_PRIOR
+        self.P = p0 * np.eye(12)
+        self.P[6:, 6:] = self.p1 * np.eye(6)
+        self.theta = np.zeros((12, 6))
+
+    @staticmethod
+    def regressor(x: np.ndarray, sigma: float) -> np.ndarray:
+        return np.concatenate([x, sigma * x])
+
+    def residual(self, phi: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return y - phi @ self.theta
+
+    def update(self, phi: np.ndarray, residual: np.ndarray, forgetting: float) -> None:
+        Pphi = self.P @ phi
+        gain = Pphi / (forgetting + phi @ Pphi)
+        self.theta += np.outer(gain, residual)
+        P = (self.P - np.outer(gain, Pphi)) / forgetting
+        P = 0.5 * (P + P.T)
+        trace = np.trace(P)
+        if trace > 12.0 * self.p0:
+            P *= 12.0 * self.p0 / trace
+        self.P = P
+        self.cap()
+
+    def cap(self) -> None:
+        """The gradient's covariance never exceeds its prior p₁ I (no wind-up by forgetting)."""
+        top = float(np.max(np.diag(self.P)[6:]))
+        if top > self.p1:
+            c = np.sqrt(self.p1 / top)
+            self.P[6:] *= c
+            self.P[:, 6:] *= c
+
+    def recentre(self, delta: float) -> None:
+        """Move σ's origin by ``delta`` (σ' = σ − δ): Θ₀ += δ Θ₁, P' = T⁻ᵀ P T⁻¹."""
+        if delta == 0.0:
+            return
+        self.theta[:6] += delta * self.theta[6:]
+        P = self.P
+        top = P[:6] + delta * P[6:]  # rows of T⁻ᵀ P
+        P = np.concatenate([top, P[6:]])
+        P[:, :6] += delta * P[:, 6:]
+        self.P = 0.5 * (P + P.T)
+
+    def reset(self) -> None:
+        self.P = self.p0 * np.eye(12)
+        self.P[6:, 6:] = self.p1 * np.eye(6)
+        self.theta[6:] = 0.0
+
+
+class TrackingEstimator(StiffnessEstimator):
+    """Draft."""
+
+    def __init__(self, config: ControllerConfig, alpha: float = 0.05) -> None:
+        self._config = config
+        self._alpha = alpha
+        self._lag = max(1, round(config.estimator.lag / config.dt))
+        self._warmup = max(1, round(config.estimator.warmup / config.dt))
+        self._settle = max(1, round(config.estimator.settle / config.dt))
+        self._explore_until = 0
+        self._flush_until = -1
+        self._filters = _Filters(config)
+        self._path_filters = (
+            _MovingAverage(config.safety.sensor_filter_window, 1),
+            _MovingAverage(config.estimator.filter_window, 1),
+        )
+        self._flush = self._filters.window + self._lag
+        self.filter = PathRls()
+        self.detector = ChangeDetector(
+            config.estimator.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
+        )
+        self.warmup = WarmupPolicy(config, self._lag)
+        self.changes = 0
+        self._excitation_level = 1.0
+        self._scale = 1.0 / np.array(
+            [config.excitation.amplitude] * 3 + [config.excitation.rotation] * 3
+        )
+        self._history: deque[tuple[np.ndarray, np.ndarray, float]] = deque(maxlen=self._lag + 1)
+        self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)
+        self._poses: deque[np.ndarray] = deque(maxlen=DIRECTION_TICKS + 1)
+        self._direction = np.zeros(6)
+        self._path = 0.0  # σ-coordinate of the raw pose now [amplitudes]
+        self._centre = 0.0  # path coordinate where σ = 0 [amplitudes]
+        self._reference: pin.SE3 | None = None
+        self._pose_now = np.zeros(6)
+        self._residual = 0.0
+        self._residual_axes = np.zeros(6)  # running mean square of each output's residual
+        self._estimates: deque[np.ndarray] = deque(maxlen=DRIFT_TICKS // 10 + 1)
+        self._band = np.ones(6)
+        self._updates = 0
+        self._tick = 0
+        self._K = np.zeros((6, 6))
+        self._excitation: Excitation | None = make_excitation(
+            config.excitation.kind,
+            config.excitation.amplitude,
+            config.excitation.rotation,
+            config.dt,
+        )
+
+    @property
+    def ready(self) -> bool:
+        return self._updates >= self._warmup
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        return self._K
+
+    @property
+    def exploring(self) -> bool:
+        return self._updates < self._explore_until
+
+    @property
+    def settled(self) -> bool:
+        converged = self._updates >= self._explore_until - self._settle // 2
+        excited = self._excitation is None or (
+            self._excitation_level >= 0.5 * self._config.excitation.floor
+        )
+        return self.ready and converged and excited
+
+    @property
+    def uncertainty(self) -> float:
+        return float(np.linalg.norm(self._band))
+
+    @property
+    def uncertainty_band(self) -> np.ndarray:
+        """Band b (6,) on the per-axis relative error (:func:`axis_errors`) of K̂."""
+        return self._band.copy()
+
+    def _update_band(self) -> None:
+        K = self._K
+        alpha = stiffness_alpha(K)
+        if not (np.isfinite(alpha) and alpha > 0.0):
+            self._band = np.ones(6)
+            return
+        d = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
+        size = float(np.linalg.norm(d[:, None] * K * d))
+        if size <= 1e-12:
+            self._band = np.ones(6)
+            return
+        # Statistical part: var K_ij = σ_i² P_jj S_j², increments correlated over ``lag``.
+        noise = float(d**2 @ self._residual_axes) * self._filters.window
+        stat = d * self._scale * np.sqrt(noise * np.clip(np.diag(self.filter.P)[:6], 0.0, None))
+        # Drift part: how far K̂ moved over the last DRIFT_TICKS (what the data lag behind).
+        if self._tick % 10 == 0 or not self._estimates:
+            self._estimates.append(K.copy())
+        drift = np.linalg.norm(d[:, None] * (K - self._estimates[0]) * d, axis=0)
+        band = BAND_FACTOR * np.sqrt(stat**2 + drift**2) / size
+        self._band = np.where(np.isfinite(band), np.minimum(band, 10.0), 10.0)
+
+    def excitation_twist(self, limit_gap: float) -> np.ndarray:
+        if self._excitation is None:
+            return np.zeros(6)
+        band = 0.2 * self._config.safety.w_max
+        uncertainty = self.uncertainty if self.ready and not self.exploring else 1.0
+        floor = self._config.excitation.floor
+        scale = adaptive_scale(limit_gap, band, uncertainty, floor)
+        # At the limit keep a share: the QP passes only the part the limit leaves room for.
+        scale = max(scale, LIMIT_FLOOR * adaptive_scale(band, band, uncertainty, floor))
+        self._excitation_level += EXCITATION_RATE * (scale - self._excitation_level)
+        return scale * self._excitation.twist(self._tick)
+
+    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
+        self.update(pose, wrench)
+        earlier = self._readings[0] if len(self._readings) > self._lag else None
+        reading = np.array(wrench, dtype=float)
+        return self.warmup.twist(reading, earlier, self._pose_now, self.excitation_twist)
+
+    def _advance_path(self, scaled: np.ndarray) -> float:
+        """Path coordinate of the pose now: s += u·Δz, u the direction of the net motion."""
+        if self._poses:
+            net = scaled - self._poses[0]
+            size = float(np.linalg.norm(net))
+            if size > DIRECTION_MIN:
+                self._direction = net / size
+            step = scaled - self._poses[-1]
+            self._path += float(self._direction @ step)
+        self._poses.append(scaled)
+        return self._path
+
+    def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
+        self._tick += 1
+        if self._reference is None:
+            self._reference = pose.copy()
+        self._pose_now = small_motion(pose, self._reference)
+        path = self._advance_path(self._scale * self._pose_now)
+        sensor, own = self._path_filters
+        path_filtered = float(own.push(sensor.push(np.array([path])))[0])
+        pose_filtered = self._filters.pose(self._pose_now)
+        self._readings.append(np.array(wrench, dtype=float))
+        wrench = self._filters.wrench(wrench)
+        self._history.append((pose_filtered, wrench, path_filtered))
+        # Re-centre the model on the pose now.
+        self.filter.recentre((path - self._centre) / PATH_SCALE)
+        self._centre = path
+        if len(self._history) > self._lag:
+            self._fit(pose_filtered, wrench, path_filtered)
+        self._K = self._estimate()
+        self._update_band()
+
+    def _fit(self, pose_filtered: np.ndarray, wrench: np.ndarray, path_filtered: float) -> None:
+        old_pose, old_wrench, old_path = self._history[0]
+        x = self._scale * motion_increment(pose_filtered, old_pose)
+        y = -(wrench - old_wrench)
+        if float(x @ x) < 1e-6:
+            return
+        sigma = (0.5 * (path_filtered + old_path) - self._centre) / PATH_SCALE
+        phi = self.filter.regressor(x, sigma)
+        residual = self.filter.residual(phi, y)
+        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
+        verdict = self.detector.observe(
+            y,
+            residual,
+            alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha,
+            ready=self.ready,
+            exploring=self.exploring,
+            fitting=self._updates > self._explore_until - self._settle // 2,
+        )
+        if verdict.reset:
+            self.filter.reset()
+        if verdict.change:
+            self._explore_until = self._updates + self._settle
+            self._flush_until = self._updates + self._flush
+            self.changes += 1
+        if verdict.skip:
+            return
+        if self._updates == self._flush_until:
+            self.filter.reset()
+        travel = abs(path_filtered - self._history[-2][2]) if len(self._history) > 1 else 0.0
+        forgetting = self._config.estimator.forgetting * float(np.exp(-travel / TRAVEL_MEMORY))
+        self.filter.update(phi, residual, forgetting)
+        self._residual += 0.01 * (float(residual @ residual) - self._residual)
+        self._residual_axes += 0.01 * (residual**2 - self._residual_axes)
+        self._updates += 1
+
+    def _estimate(self) -> np.ndarray:
+        K = self.filter.theta[:6].T * self._scale
+        if not np.all(np.isfinite(K)):
+            return self._K
+        return np.ascontiguousarray(K)
