@@ -1,4 +1,68 @@
-"""Tracking a stiffness that changes along the path (draft)."""
+r"""Tracking a stiffness that changes along the path (issue 15, item 3).
+
+While the robot moves, plain recursive least squares (:class:`~safe_manip.estimation.
+RecursiveLeastSquares`) averages K over its memory (λ = 0.998: ~500 updates) *and* over the
+filters' delay (the 200-sample moving average: ~100 ticks): on the triangle, whose K changes by
+~20 % in 100 ms at 50 mm/s, the estimate lags by 35–45 %. :class:`TrackingEstimator` fits a
+stiffness that is linear along the path and reports it at the pose *now*.
+
+**Path coordinate.** Let z = S ζ be the small motion from the first pose in excitation
+amplitudes (S = diag(1/a, 1/a, 1/a, 1/a_θ, 1/a_θ, 1/a_θ)) and u the unit direction of the net
+motion over the last :data:`DIRECTION_TICKS` (kept while that motion is below
+:data:`DIRECTION_MIN`: the excitation alone is bounded by a few amplitudes). The path coordinate
+integrates the motion along u, s_k = s_{k−1} + u_k·(z_k − z_{k−1}): it follows a curved path,
+does not grow while the robot holds still (unlike an arc length, which the excitation's jitter
+would inflate) and it passes through the same moving averages as the pose, giving s̄.
+
+**Model.** Around a centre c, K(s) = K₀ + σ(s) K₁ with σ = (s − c)/ℓ (ℓ = :data:`PATH_SCALE`).
+An increment between the filtered poses of two ticks ``lag`` apart, x = S δξ̄, has the wrench
+increment y = −Δw̄ = K(s_m) S⁻¹ x with s_m the mid-point (exact to second order in the
+increment). With Θ = [Θ₀; Θ₁] (12 × 6), Θᵢᵀ = Kᵢ S⁻¹,
+
+.. math::
+
+    y = \Theta^T \varphi, \qquad \varphi = \begin{bmatrix} x \\ \sigma_m x \end{bmatrix},
+
+linear in Θ: multi-output RLS on the 12-vector φ, forgetting
+λ_k = λ exp(−|Δs̄_k| / :data:`TRAVEL_MEMORY`) (data further back along the path than the model's
+linear range count less) — and ∂y/∂σ = K₁ S⁻¹ x: K₁ is the derivative of K along the path.
+
+**Re-centring.** Every tick the centre moves to the path coordinate of the *raw* pose now,
+c' = c + δℓ: σ' = σ − δ, φ' = T φ with T = [[I, 0], [−δI, I]], so Θ' = T⁻ᵀ Θ (Θ₀' = Θ₀ + δ Θ₁,
+Θ₁' = Θ₁) and P' = T⁻ᵀ P T⁻¹ — exact for the linear model. K̂ = Θ₀ᵀ S is then the stiffness
+at the pose now, ahead of the filtered data by the filters' delay (~100 ticks of travel), which
+plain RLS cannot see. The price is the extrapolation's variance, P₀₀' = P₀₀ + 2δ P₀₁ + δ² P₁₁:
+unchecked, forgetting winds P₁₁ up while the robot holds still (σ does not vary, K₁ is not
+excited) and the first metres of motion would hand that wind-up to K₀. So P₁₁ is capped at its
+prior p₁ I (:data:`GRADIENT_PRIOR`; a congruence C P C, C = diag(I, cI), keeps P positive
+definite): K₁ is then a ridge-regularised gradient, zero until the data along the path say
+otherwise.
+
+**What is kept from RLS.** The same filters on pose and wrench
+(:class:`~safe_manip.estimation._Filters`), the warm-up in place
+(:class:`~safe_manip.estimation.WarmupPolicy`), the change detector and its gate on wrench steps
+(:class:`~safe_manip.estimation.ChangeDetector`, fed with the 12-parameter model's residual; on
+a change P is reset and K₁ zeroed — the gradient across a region boundary means nothing), the
+excitation with its floor. One change: at the wrench limit the excitation keeps
+:data:`LIMIT_FLOOR` of its scale (RLS drops it to zero there): the QP passes only the part of it
+the limit leaves room for, and the safety layer bounds every motion whatever K̂ is, so holding at
+the limit still informs K̂ along the directions the limit allows. A non-finite update is never
+published: K̂ keeps its last finite value.
+
+**Uncertainty.** :attr:`TrackingEstimator.uncertainty_band` b (6,) bounds the per-axis relative
+error e_j = ‖D(K̂ − K)D e_j‖ / ‖DKD‖_F (:func:`axis_errors`, D of
+:func:`~safe_manip.estimation.stiffness_error`, with α̂ for α): the column of the D-scaled K that
+answers a motion along axis j. It adds in quadrature
+
+- the statistical part, var(K_ij) = σ_i² P_jj S_j² n_c: σ_i² the running mean square of output
+  i's residual, n_c the filters' window (the residual is correlated over it, so the RLS's
+  independent-sample P would be n_c times too optimistic);
+- the drift part, ‖D(K̂ − K̂_{−T})D e_j‖ with T = :data:`DRIFT_TICKS`: how far K̂ moved while its
+  data aged — what a tracker still lags by is of that order,
+
+times κ = :data:`BAND_FACTOR`, set once for all problems (the closed-loop coverage is measured in
+``tests/test_tracking.py`` and ``scripts/estimation_table.py``). :attr:`uncertainty` is ‖b‖.
+"""
 
 from __future__ import annotations
 
@@ -58,27 +122,38 @@ def axis_errors(estimate: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 
 class PathRls:
-    r"""RLS on y = Θ₀ᵀ x + σ Θ₁ᵀ x: a stiffness linear in the path coordinate σ.
+    r"""Multi-output RLS on y = Θ₀ᵀ x + σ Θ₁ᵀ x: a stiffness linear in the path coordinate σ.
+
+    The update is :class:`~safe_manip.estimation.RlsFilter`'s on the 12-vector φ = [x; σx]
+    (trace(P) capped at 12 p₀), with the gradient block of P capped at p₁ I besides.
 
     Args:
-        p0: initial (and reset) covariance p₀ I.
+        p0: initial (and reset) covariance of Θ₀, p₀ I.
+        p1: prior (and cap) of the covariance of Θ₁, p₁ I.
     """
 
-    def __init__(self, p0: float = 1e2) -> None:
+    def __init__(self, p0: float = 1e2, p1: float = GRADIENT_PRIOR) -> None:
         self.p0 = p0
-        self.p1 = GRADIENT_PRIOR
+        self.p1 = p1
         self.P = p0 * np.eye(12)
         self.P[6:, 6:] = self.p1 * np.eye(6)
         self.theta = np.zeros((12, 6))
 
     @staticmethod
     def regressor(x: np.ndarray, sigma: float) -> np.ndarray:
+        """φ = [x; σ x] (12,)."""
         return np.concatenate([x, sigma * x])
 
+    def predict(self, phi: np.ndarray) -> np.ndarray:
+        """Θᵀ φ (6,)."""
+        return phi @ self.theta
+
     def residual(self, phi: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """y − Θᵀ φ."""
         return y - phi @ self.theta
 
     def update(self, phi: np.ndarray, residual: np.ndarray, forgetting: float) -> None:
+        """One RLS step with regressor ``phi``, its :meth:`residual` and forgetting λ."""
         Pphi = self.P @ phi
         gain = Pphi / (forgetting + phi @ Pphi)
         self.theta += np.outer(gain, residual)
@@ -108,15 +183,28 @@ class PathRls:
         P = np.concatenate([top, P[6:]])
         P[:, :6] += delta * P[:, 6:]
         self.P = 0.5 * (P + P.T)
+        self.cap()
 
     def reset(self) -> None:
+        """A new region: P back to its prior, the gradient forgotten."""
         self.P = self.p0 * np.eye(12)
         self.P[6:, 6:] = self.p1 * np.eye(6)
         self.theta[6:] = 0.0
 
 
 class TrackingEstimator(StiffnessEstimator):
-    """Draft."""
+    """Online K that follows a stiffness changing along the path (the module's maths).
+
+    Same interface and inputs as :class:`~safe_manip.estimation.RecursiveLeastSquares`
+    (``config.estimator.kind = "tracking"``); besides it reports :attr:`uncertainty_band`.
+
+    Args:
+        config: controller settings: ``dt``; ``estimator.forgetting`` λ, ``.lag`` [s],
+            ``.warmup`` [s], ``.filter_window`` [samples], ``.change_threshold``, ``.settle``
+            [s]; ``safety.sensor_filter_window`` [samples], ``.limit_length`` [m], ``.w_max``;
+            ``planning.safety_margin``; the excitation.
+        alpha: length scale [m/rad] for weighing moments before K is known.
+    """
 
     def __init__(self, config: ControllerConfig, alpha: float = 0.05) -> None:
         self._config = config
@@ -256,7 +344,7 @@ class TrackingEstimator(StiffnessEstimator):
         self._readings.append(np.array(wrench, dtype=float))
         wrench = self._filters.wrench(wrench)
         self._history.append((pose_filtered, wrench, path_filtered))
-        # Re-centre the model on the pose now.
+        # Re-centre the model on the pose now: K̂ = K(s now), ahead of the filtered data.
         self.filter.recentre((path - self._centre) / PATH_SCALE)
         self._centre = path
         if len(self._history) > self._lag:
@@ -294,7 +382,12 @@ class TrackingEstimator(StiffnessEstimator):
             self.filter.reset()
         travel = abs(path_filtered - self._history[-2][2]) if len(self._history) > 1 else 0.0
         forgetting = self._config.estimator.forgetting * float(np.exp(-travel / TRAVEL_MEMORY))
+        theta, P = self.filter.theta.copy(), self.filter.P.copy()
         self.filter.update(phi, residual, forgetting)
+        if not (np.all(np.isfinite(self.filter.theta)) and np.all(np.isfinite(self.filter.P))):
+            self.filter.theta, self.filter.P = theta, P  # never publish a non-finite K̂
+            self.filter.reset()
+            return
         self._residual += 0.01 * (float(residual @ residual) - self._residual)
         self._residual_axes += 0.01 * (residual**2 - self._residual_axes)
         self._updates += 1

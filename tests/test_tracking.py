@@ -1,0 +1,255 @@
+"""TrackingEstimator: K followed along the path (issue 15, item 3).
+
+The closed-loop tests run the problem files as shipped with ``estimator.kind`` set to
+``SAFE_MANIP_TRACKING_KIND`` (default ``"tracking"``); ``SAFE_MANIP_TRACKING_KIND=rls pytest
+tests/test_tracking.py`` runs the same measurements against plain RLS, which fails them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import safe_manip as sm
+from safe_manip.estimation import RecursiveLeastSquares, stiffness_error
+from safe_manip.exploration import MultiSine
+from safe_manip.loop import ClosedLoop, TickRecord
+from safe_manip.simulation import EpisodeRecorder
+from safe_manip.spatial import stiffness_alpha
+from safe_manip.tracking import PathRls, TrackingEstimator, axis_errors
+
+KIND = os.environ.get("SAFE_MANIP_TRACKING_KIND", "tracking")
+SETTLED = (sm.Status.NORMAL.value, sm.Status.LIMIT_ACTIVE.value, sm.Status.GOAL_REACHED.value)
+
+
+# ---------------------------------------------------------------- the maths
+
+
+def test_recentring_changes_no_prediction_nor_its_variance():
+    rng = np.random.default_rng(0)
+    rls = PathRls(p1=1e6)  # no cap: the congruence alone
+    rls.theta = rng.normal(size=(12, 6))
+    A = rng.normal(size=(12, 12))
+    rls.P = A @ A.T + np.eye(12)
+    x, sigma, delta = rng.normal(size=6), -0.7, 0.4
+    phi = rls.regressor(x, sigma)
+    before, variance = rls.predict(phi), phi @ rls.P @ phi
+    rls.recentre(delta)
+    moved = rls.regressor(x, sigma - delta)
+    np.testing.assert_allclose(rls.predict(moved), before, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(moved @ rls.P @ moved, variance, rtol=1e-12)
+    assert np.all(np.linalg.eigvalsh(rls.P) > 0.0)
+
+
+def test_the_gradient_cap_keeps_p_positive_definite_and_bounded():
+    rls = PathRls(p1=0.5)
+    rls.P = 50.0 * np.eye(12) + 10.0
+    rls.cap()
+    assert np.max(np.diag(rls.P)[6:]) <= 0.5 + 1e-12
+    assert np.all(np.linalg.eigvalsh(rls.P) > 0.0)
+
+
+def test_path_rls_identifies_k_and_its_derivative_along_the_path():
+    """Noise-free increments of K(σ) = K₀ + σ K₁: Θ₀ → K₀, Θ₁ → K₁ (no forgetting)."""
+    rng = np.random.default_rng(1)
+    K0, K1 = rng.normal(size=(6, 6)), 0.3 * rng.normal(size=(6, 6))
+    rls = PathRls(p0=1e8, p1=1e8)  # a negligible prior: the data alone
+    for _ in range(400):
+        x, sigma = rng.normal(size=6), rng.uniform(-2.0, 1.0)
+        y = (K0 + sigma * K1) @ x
+        phi = rls.regressor(x, sigma)
+        rls.update(phi, rls.residual(phi, y), 1.0)
+    np.testing.assert_allclose(rls.theta[:6].T, K0, atol=1e-6)
+    np.testing.assert_allclose(rls.theta[6:].T, K1, atol=1e-6)
+
+
+# A synthetic wrench field whose stiffness changes along x: w(ζ) = −A ζ − ½ (gᵀζ) B ζ.
+_RNG = np.random.default_rng(2)
+_SCALE = np.diag([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])  # moments and rotations in α-ish units
+_A = _SCALE @ (np.diag([900.0, 600.0, 400.0, 700.0, 500.0, 800.0])) @ _SCALE
+_B = _SCALE @ (np.diag([1.0, 0.4, 0.6, 0.8, 0.5, 0.7]) * 2.5e4) @ _SCALE  # [N/m²]-ish
+_G = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def _field_wrench(z: np.ndarray) -> np.ndarray:
+    return -_A @ z - 0.5 * float(_G @ z) * (_B @ z)
+
+
+def _field_stiffness(z: np.ndarray) -> np.ndarray:
+    """K = −∂w/∂ζ = A + ½ (gᵀζ) B + ½ B ζ gᵀ."""
+    return _A + 0.5 * float(_G @ z) * _B + 0.5 * np.outer(_B @ z, _G)
+
+
+def test_the_synthetic_field_stiffness_is_its_derivative():
+    """Central finite differences of w (h = 1e-6) against K, relative 1e-6."""
+    z = _RNG.normal(size=6) * np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05])
+    h = 1e-6
+    numeric = np.column_stack(
+        [-(_field_wrench(z + h * e) - _field_wrench(z - h * e)) / (2 * h) for e in np.eye(6)]
+    )
+    K = _field_stiffness(z)
+    assert np.linalg.norm(numeric - K) <= 1e-6 * np.linalg.norm(K)
+
+
+def _drive(estimator: Any, config: sm.ControllerConfig) -> list[float]:
+    """1 s of excitation in place, then 0.5 s along x at 50 mm/s with the excitation: the
+    error of K̂ against K at the pose now, every tick of the motion."""
+    excitation = MultiSine(config.excitation.amplitude, config.excitation.rotation, config.dt)
+    rng = np.random.default_rng(3)
+    displacement = np.zeros(6)
+    errors = []
+    for k in range(1500):
+        displacement += excitation.twist(k) * config.dt
+        z = displacement + np.array([0.05 * max(0.0, k - 1000) * config.dt, 0, 0, 0, 0, 0])
+        pose = pin.SE3(pin.exp3(z[3:]), z[:3])
+        wrench = _field_wrench(z) + rng.normal(size=6) * np.array([0.05] * 3 + [0.0025] * 3)
+        estimator.update(pose, wrench)
+        if k >= 1000:
+            errors.append(stiffness_error(estimator.stiffness, _field_stiffness(z)))
+    return errors
+
+
+def test_tracking_follows_a_stiffness_field_that_rls_lags():
+    """K changes by 31 % over the 25 mm; with the 200-sample filter RLS lags it by ~48 % at
+    the end, tracking by ~12 % (the gradient's prior p₁ slows the gradient's learning)."""
+    config = sm.load_problem("problems/triangle_goal_a.toml").controller
+    tracking = _drive(TrackingEstimator(config), config)
+    rls = _drive(RecursiveLeastSquares(config), config)
+    change = stiffness_error(_field_stiffness(np.zeros(6)), _field_stiffness(_G * 0.025))
+    assert change > 0.3
+    assert np.median(tracking[250:]) < 0.5 * np.median(rls[250:])
+    assert tracking[-1] < 0.15
+    assert rls[-1] > 0.3
+
+
+def test_non_finite_data_never_reach_the_estimate():
+    config = sm.load_problem("problems/triangle_goal_a.toml").controller
+    estimator = TrackingEstimator(config)
+    _drive(estimator, config)
+    estimator.filter.P[:] = np.inf  # a corrupted state: the next update must not publish it
+    pose = pin.SE3(np.eye(3), np.array([0.03, 0.0, 0.0]))
+    for _ in range(30):
+        estimator.update(pose, np.ones(6))
+    assert np.all(np.isfinite(estimator.stiffness))
+    assert np.all(np.isfinite(estimator.uncertainty_band))
+
+
+# ---------------------------------------------------------------- closed loop
+
+
+class _Bands:
+    """Observer: the estimator's band and the true per-axis error, every tick."""
+
+    def __init__(self) -> None:
+        self.bands: list[np.ndarray] = []
+        self.errors: list[np.ndarray] = []
+
+    def observe(self, loop: ClosedLoop, record: TickRecord) -> bool:
+        estimator = loop.manipulator.estimator
+        band = getattr(estimator, "uncertainty_band", None)
+        self.bands.append(np.zeros(6) if band is None else np.asarray(band, dtype=float))
+        assert record.result is not None
+        self.errors.append(axis_errors(record.result.stiffness, record.stiffness_true))
+        return False
+
+
+@functools.cache
+def _run(name: str) -> dict[str, Any]:
+    problem = sm.load_problem(f"problems/{name}.toml")
+    config = problem.controller.replace(estimator={"kind": KIND})
+    loop = ClosedLoop(dataclasses.replace(problem, controller=config))
+    recorder, bands = EpisodeRecorder(), _Bands()
+    loop.run([recorder, bands], stop_at_goal=True)
+    episode = recorder.episode(loop)
+    K_hat, K = episode.stiffness_estimate, episode.stiffness_true
+    errors = np.array([stiffness_error(a, b) for a, b in zip(K_hat, K, strict=True)])
+    status = np.asarray(episode.status)
+    settled = np.isin(status, SETTLED)
+    moving = np.isin(status, SETTLED[:2]) & (np.linalg.norm(episode.twist[:, :3], axis=1) > 2e-3)
+    alpha = np.array([stiffness_alpha(a) / stiffness_alpha(b) for a, b in zip(K_hat, K)])
+    return {
+        "episode": episode,
+        "errors": errors,
+        "settled": settled,
+        "moving": moving,
+        "alpha": np.abs(alpha - 1.0),
+        "bands": np.array(bands.bands),
+        "axis_errors": np.array(bands.errors),
+    }
+
+
+def _coverage(run: dict[str, Any], factor: float = 1.0) -> float:
+    inside = np.all(run["axis_errors"] <= factor * run["bands"], axis=1)
+    return float(np.mean(inside[run["settled"]]))
+
+
+def test_goal_b_tracks_k_while_moving_and_while_held_at_the_limit():
+    run = _run("triangle_goal_b")
+    episode = run["episode"]
+    assert episode.max_wrench_ratio <= 1.0  # the excitation kept at the limit stays safe
+    assert np.median(run["errors"][run["moving"]]) <= 0.15
+    held = run["settled"] & (episode.t >= episode.t[-1] - 1.0)  # the last second, at the limit
+    assert np.median(run["errors"][held]) <= 0.15
+    assert run["errors"][-1] <= 0.10
+
+
+@pytest.mark.parametrize("name", ["triangle_goal_a", "triangle_goal_b", "membrane"])
+def test_the_band_is_calibrated_in_closed_loop(name):
+    """The true per-axis error lies in the band in >= 90 % of the settled ticks, and in far
+    fewer for a band 10× too small (the test can tell a calibrated band from a bad one)."""
+    run = _run(name)
+    assert _coverage(run) >= 0.9
+    assert _coverage(run, 0.1) < 0.9
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(
+            "triangle_goal_a",
+            marks=pytest.mark.xfail(
+                strict=True, reason="missed: median 30 % while moving, 32 % at the end"
+            ),
+        ),
+        pytest.param(
+            "membrane",
+            marks=pytest.mark.xfail(
+                strict=True, reason="missed: median 16 % while moving, 63 % at the end"
+            ),
+        ),
+    ],
+)
+def test_issue_targets_while_moving_and_at_the_end(name):
+    run = _run(name)
+    assert np.median(run["errors"][run["moving"]]) <= 0.15
+    assert run["errors"][-1] <= 0.10
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(
+            name,
+            marks=pytest.mark.xfail(strict=True, reason="missed: α̂ off by 21–40 % at worst"),
+        )
+        for name in ("triangle_goal_a", "triangle_goal_b", "membrane")
+    ],
+)
+def test_issue_target_alpha_within_10_percent_at_every_settled_tick(name):
+    run = _run(name)
+    assert np.max(run["alpha"][run["settled"]]) <= 0.10
+
+
+@pytest.mark.slow
+def test_regions_are_found_once_each():
+    assert _run("regions")["episode"].atlas.labels == [
+        "linear_spring",
+        "membrane",
+        "flexible_hinge",
+    ]
