@@ -172,7 +172,9 @@ def _run(name: str) -> dict[str, Any]:
     status = np.asarray(episode.status)
     settled = np.isin(status, SETTLED)
     moving = np.isin(status, SETTLED[:2]) & (np.linalg.norm(episode.twist[:, :3], axis=1) > 2e-3)
-    alpha = np.array([stiffness_alpha(a) / stiffness_alpha(b) for a, b in zip(K_hat, K)])
+    alpha = np.array(
+        [stiffness_alpha(a) / stiffness_alpha(b) for a, b in zip(K_hat, K, strict=True)]
+    )
     return {
         "episode": episode,
         "errors": errors,
