@@ -568,12 +568,12 @@ def _excitation(
 
 
 @njit(cache=True)
-def advance(
+def measure(
     q: np.ndarray,
     R: np.ndarray,
     p: np.ndarray,
-    J: np.ndarray,
     wrench: np.ndarray,
+    K_lag: np.ndarray,
     F: np.ndarray,
     ints: np.ndarray,
     vecs: np.ndarray,
@@ -583,37 +583,38 @@ def advance(
     meta: np.ndarray,
     sums: np.ndarray,
     c: np.ndarray,
-    qp: np.ndarray,
-    arm: np.ndarray,
     out: np.ndarray,
     flags: np.ndarray,
-) -> tuple[Any, ...]:
-    """One tick up to the solver, or ``ADVANCE_READABLE`` with nothing changed.
+) -> tuple[int, float]:
+    """The tick's measurements, up to and with the estimator's update — or
+    ``ADVANCE_READABLE`` with nothing changed (the tick belongs to the readable path).
+
+    The measurement checks, the spike guard, the wrench bound and the assumption monitor, the
+    energy, the lag compensation (with ``K_lag``, the K̂ the controller saw before this tick's
+    update), the guard's motion budget and the trail, then the RLS update.
 
     Args:
-        q, R, p, J: joint angles (n,), the tool's rotation (3, 3), position (3,) and Jacobian
-            (6, n) (``LOCAL_WORLD_ALIGNED``) at q.
+        q, R, p: joint angles (n,), the tool's rotation (3, 3) and position (3,) at q.
         wrench: the reading (6,).
+        K_lag: K̂ before the update (6, 6).
         F, ints, vecs, mats, poses, rings, meta, sums: the state (:class:`FusedState`).
-        c: the constants (``C_*``); qp: :data:`~safe_manip.kernels.PARAMS` but α-dependent
-            entries; arm: rows q_lower, q_upper, v_max (3, n).
-        out: (5, 6) written: w_plan, pose error, twist limit, excitation, the speed bounds.
-        flags: (4,) written: ``G_*``.
+        c: the constants (``C_*``).
+        out: (5, 6) rows written: 0 w_plan, 2 the twist limit.
+        flags: (4,) written: ``G_TRAIL``, ``G_STALE``.
 
     Returns:
-        (code, budget, α̂, task error, limit value, the damped inverse of S J (n, 6), and the
-        tick QP: P, q, A, lower, upper, lb, ub); the arrays are empty unless ``ADVANCE_OK``.
+        (code, the motion budget [m]).
     """
     n = q.shape[0]
     # --- Checks that send the tick to the readable path, before anything changes.
     for i in range(n):
         if not abs(q[i]) <= c[C_MAX_ANGLE]:
-            return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+            return ADVANCE_READABLE, 0.0
     for i in range(6):
         if not abs(wrench[i]) <= c[C_RANGE]:
-            return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+            return ADVANCE_READABLE, 0.0
     if _spike(wrench, F, ints, vecs, c):
-        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+        return ADVANCE_READABLE, 0.0
     stale = ints[I_HAS_READING] == 1
     for i in range(6):
         if wrench[i] != vecs[V_LAST_READING, i]:
@@ -634,7 +635,7 @@ def advance(
     R_m, p_m = _pose(poses, P_MONITOR)
     path = F[F_PATH] + _motion_norm(_small_motion(R, p, R_m, p_m), length)
     if not stale and _monitor_fails(wrench, path, rings, meta, c):
-        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+        return ADVANCE_READABLE, 0.0
     pending = 0.0
     if c[C_LATENCY] > 0.0:
         for i in range(meta[R_PENDING, 1]):
@@ -642,7 +643,7 @@ def advance(
     horizon = c[C_ENV_SPEED] * (c[C_LATENCY] + 1.0) * c[C_DT]
     budget = (c[C_W_MAX] - value - kbar * (pending + horizon)) / kbar
     if budget < 0.0:  # the way out (retrace): the readable path
-        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+        return ADVANCE_READABLE, 0.0
 
     # --- Commit: the spike guard, the bound, the monitor, the energy, the lag compensation.
     F[F_READING_NORM] = reading_norm
@@ -678,7 +679,7 @@ def advance(
         lagged = _average(rings[R_LAG_POSE], meta, R_LAG_POSE, sums[S_LAG_POSE], sensed)
         vecs[V_LEAD] = _increment(now, lagged)
         smooth = _average(rings[R_LAG_WRENCH], meta, R_LAG_WRENCH, sums[S_LAG_WRENCH], wrench)
-        w_plan = smooth - _matvec(mats[M_K], vecs[V_LEAD])  # K̂ before this tick's update
+        w_plan = smooth - _matvec(K_lag, vecs[V_LEAD])
 
     # --- The guard's motion budget, and the trail of poses within the planning limit.
     per_axis = max(budget, 0.0) * c[C_SHARE] / (math.sqrt(6.0) * c[C_DT])
@@ -692,9 +693,54 @@ def advance(
             _set_pose(poses, P_TRAIL, R, p)
             flags[G_TRAIL] = 1
 
-    # --- The estimate (Algorithm 1's update), α̂, Algorithm 2's decimation, the excitation.
+    flags[G_STALE] = 1 if stale else 0
+    out[0] = w_plan
     _estimate(R, p, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c)
-    K = mats[M_K]
+    return ADVANCE_OK, budget
+
+
+@njit(cache=True)
+def plan(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    K: np.ndarray,
+    budget: float,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    c: np.ndarray,
+    qp: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    flags: np.ndarray,
+) -> tuple[Any, ...]:
+    """After :func:`measure`: α̂, Algorithm 2's decimation, the excitation, the goal test and the
+    tick QP (``build_default_qp``) with the arm's damped least squares.
+
+    Args:
+        q, R, p, J: joint angles (n,), the tool's rotation, position and Jacobian (6, n)
+            (``LOCAL_WORLD_ALIGNED``).
+        K: the K̂ the controller sees this tick (6, 6).
+        budget: from :func:`measure`.
+        F, ints, vecs, mats, poses: the state; c: the constants; qp:
+            :data:`~safe_manip.kernels.PARAMS` but the α-dependent entries; arm: rows q_lower,
+            q_upper, v_max, S (4, n).
+        out: (5, 6) rows read: 0 w_plan, 2 the twist limit; written: 1 the pose error,
+            3 the excitation.
+        flags: written: ``G_CLASSIFY``, ``G_EXPLORING``.
+
+    Returns:
+        (code ``ADVANCE_OK`` or ``ADVANCE_GOAL``, budget, α̂, task error, limit value, the damped
+        inverse of S J (n, 6), the tick QP (P, q, A, lower, upper, lb, ub) and, with DAQP, its
+        scaled rows (P_y, q_y, rows, upper, lower, d)); arrays empty with ``ADVANCE_GOAL``.
+    """
+    length = c[C_LENGTH]
+    w_plan = out[0]
+    twist_limit = out[2]
     alpha = _alpha(K, w_plan, F, c)
     ints[I_TICKS] += 1
     updates = ints[I_UPDATES]
@@ -706,7 +752,6 @@ def advance(
     settled = ready and converged and excited
     flags[G_CLASSIFY] = 1 if (ints[I_TICKS] % int(c[C_CLASSIFY_EVERY]) == 0 and settled) else 0
     flags[G_EXPLORING] = 1 if exploring else 0
-    flags[G_STALE] = 1 if stale else 0
     metric_length = alpha if c[C_PAPER_METRIC] > 0.0 else length
     room = c[C_W_LIM] - _wrench_norm(w_plan, metric_length)
     R_g, p_g = _pose(poses, P_GOAL)
@@ -717,7 +762,6 @@ def advance(
         task += (weight * error[i]) ** 2
     task_error = math.sqrt(task)
     excitation = _excitation(room, ready, exploring, F, ints, vecs, mats, c)
-    out[0] = w_plan
     out[1] = error
     out[3] = excitation
     if task_error < c[C_GOAL_TOL]:
@@ -755,6 +799,52 @@ def advance(
         scaled = (e2, e1, e2, e1, e1, e1)
     qp_arrays = (inverse, P, q_cost, A, lower, upper, lb, ub)
     return (ADVANCE_OK, budget, alpha, task_error, limit_value, *qp_arrays, *scaled)
+
+
+@njit(cache=True)
+def advance(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    wrench: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+    qp: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    flags: np.ndarray,
+) -> tuple[Any, ...]:
+    """:func:`measure` then :func:`plan` in one call, with the estimator's own K̂ (no wrapper):
+    :func:`plan`'s answer, or ``ADVANCE_READABLE`` with nothing changed."""
+    code, budget = measure(
+        q,
+        R,
+        p,
+        wrench,
+        mats[M_K].copy(),
+        F,
+        ints,
+        vecs,
+        mats,
+        poses,
+        rings,
+        meta,
+        sums,
+        c,
+        out,
+        flags,
+    )
+    if code == ADVANCE_READABLE:
+        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+    return plan(q, R, p, J, mats[M_K], budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags)
 
 
 @njit(cache=True)
@@ -933,6 +1023,20 @@ def finish(
 # ---------------------------------------------------------------------------- the Python side
 
 
+def _unwrap(estimator: Any) -> tuple[list[Any], Any]:
+    """(the pass-through wrappers, outermost first; the estimator they wrap).
+
+    A pass-through wrapper (``passes_through = True``, e.g. the campaign's fault injectors)
+    has ``inner``, counts its ``updates`` and changes only the K̂ the controller sees
+    (``stiffness``): everything else is the inner estimator's own.
+    """
+    layers = []
+    while getattr(type(estimator), "passes_through", False):
+        layers.append(estimator)
+        estimator = estimator.inner
+    return layers, estimator
+
+
 def _ring_rows(ring: np.ndarray, meta: np.ndarray, r: int) -> list[np.ndarray]:
     """Ring r's entries, oldest first (copies)."""
     head, count = meta[r]
@@ -967,7 +1071,7 @@ class FusedState:
     def __init__(self, manip: SafeManipulator) -> None:
         c = manip.config
         a = manip.assumptions
-        est = manip.estimator
+        est = _unwrap(manip.estimator)[1]
         assert isinstance(est, RecursiveLeastSquares)
         lag = est._lag
         caps = {
@@ -1010,7 +1114,7 @@ class FusedState:
             self.meta,
         )
         bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
-        est = manip.estimator
+        est = _unwrap(manip.estimator)[1]
         assert isinstance(est, RecursiveLeastSquares)
         assert bound._last_pose is not None
         assert monitor._last_pose is not None
@@ -1089,7 +1193,7 @@ class FusedState:
             self.meta,
         )
         bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
-        est = manip.estimator
+        est = _unwrap(manip.estimator)[1]
         assert isinstance(est, RecursiveLeastSquares)
         bound.value, bound.fresh, bound.unseen = (
             float(F[F_VALUE]),
@@ -1157,7 +1261,7 @@ class FusedState:
 def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
     c = manip.config
     a = manip.assumptions
-    est = manip.estimator
+    est = _unwrap(manip.estimator)[1]
     assert isinstance(est, RecursiveLeastSquares)
     robot = manip.robot
     values = {
@@ -1223,6 +1327,9 @@ class FusedTick:
 
     def __init__(self, manip: SafeManipulator) -> None:
         self.manip = manip
+        #: the estimator's pass-through wrappers (outermost first) and the RLS they wrap
+        self._layers, self._inner = _unwrap(manip.estimator)
+        self._planner, self._estimator = manip.planner, manip.estimator
         robot = manip.robot
         self.state = FusedState(manip)
         self.active = False  #: whether the state lives in the arrays (this tick runs fused)
@@ -1268,7 +1375,7 @@ class FusedTick:
     @staticmethod
     def supports(manip: SafeManipulator) -> bool:
         """Whether ``manip``'s configuration is the one this module fuses."""
-        planner, est, robot = manip.planner, manip.estimator, manip.robot
+        planner, est, robot = manip.planner, _unwrap(manip.estimator)[1], manip.robot
         return (
             type(planner) is QPPlanner
             and planner.compiled
@@ -1282,7 +1389,7 @@ class FusedTick:
     def _steady(self) -> bool:
         """Whether the controller is in the steady state the fused tick runs."""
         m = self.manip
-        est = m.estimator
+        est = self._inner
         check = m.lag_check
         return bool(
             (check is None or (check.done and not check.failed))
@@ -1302,7 +1409,7 @@ class FusedTick:
         """Take the state over from the readable parts."""
         self.state.load(self.manip)
         self.active = True
-        est = self.manip.estimator
+        est = self._inner
         # The filter works on the arrays themselves meanwhile (its uncertainty stays current).
         est.filter.P = self.state.mats[M_P]  # type: ignore[attr-defined]
         est.filter.theta = self.state.mats[M_THETA]  # type: ignore[attr-defined]
@@ -1311,7 +1418,7 @@ class FusedTick:
         """Keep what the readable parts show in public current while the arrays hold the state:
         the energy, the bound, α̂, K̂ and the estimator's counters."""
         m, F, ints = self.manip, self.state.F, self.state.ints
-        est = m.estimator
+        est = self._inner
         m.energy.energy = float(F[F_ENERGY])
         m.bound.value = float(F[F_VALUE])
         m.alpha = float(F[F_ALPHA])
@@ -1330,6 +1437,10 @@ class FusedTick:
 
     def step(self, q: Any, wrench: Any) -> StepResult | None:
         """This tick, fused; ``None`` if it belongs to the readable path."""
+        m = self.manip
+        if m.planner is not self._planner or m.estimator is not self._estimator:
+            self.store()  # the controller's parts were replaced: only the readable tick knows
+            return None
         if not self.active:
             if not self._steady():
                 return None
@@ -1354,34 +1465,81 @@ class FusedTick:
         R, p = placement.rotation, placement.translation
         s = self.state
         out, flags, c = self._out, self._flags, self.constants
-        answer = advance(
-            q,
-            R,
-            p,
-            J,
-            wrench,
-            s.F,
-            s.ints,
-            s.vecs,
-            s.mats,
-            s.poses,
-            s.rings,
-            s.meta,
-            s.sums,
-            c,
-            self._qp,
-            self._arm_rows,
-            out,
-            flags,
-        )
+        if not self._layers:
+            answer = advance(
+                q,
+                R,
+                p,
+                J,
+                wrench,
+                s.F,
+                s.ints,
+                s.vecs,
+                s.mats,
+                s.poses,
+                s.rings,
+                s.meta,
+                s.sums,
+                c,
+                self._qp,
+                self._arm_rows,
+                out,
+                flags,
+            )
+            if answer[0] == ADVANCE_READABLE:
+                self.store()
+                return None
+            K = s.mats[M_K].copy()
+            self._publish(K)
+        else:  # K̂ as the wrappers show it, before and after the update (as the readable tick)
+            estimator = self.manip.estimator
+            K_lag = np.ascontiguousarray(estimator.stiffness, dtype=float)
+            code, budget = measure(
+                q,
+                R,
+                p,
+                wrench,
+                K_lag,
+                s.F,
+                s.ints,
+                s.vecs,
+                s.mats,
+                s.poses,
+                s.rings,
+                s.meta,
+                s.sums,
+                c,
+                out,
+                flags,
+            )
+            if code == ADVANCE_READABLE:
+                self.store()
+                return None
+            self._publish(s.mats[M_K].copy())
+            for layer in self._layers:
+                layer.updates += 1
+            K = np.array(estimator.stiffness, dtype=float)
+            answer = plan(
+                q,
+                R,
+                p,
+                J,
+                K,
+                budget,
+                s.F,
+                s.ints,
+                s.vecs,
+                s.mats,
+                s.poses,
+                c,
+                self._qp,
+                self._arm_rows,
+                out,
+                flags,
+            )
         code, budget, alpha, task_error, limit_value, inverse, P, q_cost, A = answer[:9]
         lower, upper, lb, ub = answer[9:13]
-        if code == ADVANCE_READABLE:
-            self.store()
-            return None
-        m = self.manip
-        K = s.mats[M_K].copy()
-        self._publish(K)
+        m.alpha = float(alpha)
         w_plan = out[0].copy()
         pose = None
         if flags[G_TRAIL]:

@@ -418,16 +418,10 @@ def rls_update(
     """One step of :class:`~safe_manip.estimation.RlsFilter`, in place on ``P`` and ``theta``:
     g = P x / (λ + xᵀ P x), Θ += g residualᵀ, P = (P − g (P x)ᵀ) / λ symmetrised, trace(P)
     capped at 6 p₀."""
-    n = x.shape[0]
-    Px = _matvec(P, x)
-    gain = Px / (forgetting + _dot(x, Px))
-    for i in range(n):
-        for j in range(residual.shape[0]):
-            theta[i, j] += gain[i] * residual[j]
-    P_new = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            P_new[i, j] = (P[i, j] - gain[i] * Px[j]) / forgetting
+    Px = P @ x
+    gain = Px / (forgetting + x @ Px)
+    theta += np.outer(gain, residual)
+    P_new = (P - np.outer(gain, Px)) / forgetting
     P_new = 0.5 * (P_new + P_new.T)
     trace = np.trace(P_new)
     if trace > 6.0 * p0:

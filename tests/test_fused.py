@@ -18,7 +18,12 @@ from hypothesis import strategies as st
 
 import safe_manip as sm
 from safe_manip import fused, kernels
-from safe_manip.validation.campaign import FailingSolver
+from safe_manip.validation.campaign import (
+    BlindStiffnessEstimator,
+    FailingSolver,
+    FixedStiffnessEstimator,
+    ScaledStiffnessEstimator,
+)
 
 PROBLEMS = sorted((Path(__file__).resolve().parent.parent / "problems").glob("*.toml"))
 
@@ -112,6 +117,61 @@ def test_a_failing_solver_wrapper_keeps_the_fused_path() -> None:
         assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
     assert failures > 100
     assert carried > 3000
+
+
+@pytest.mark.parametrize(
+    "wrap",
+    [
+        lambda inner: ScaledStiffnessEstimator(inner, 0.1, 500),
+        lambda inner: BlindStiffnessEstimator(inner, np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.2])),
+        lambda inner: FixedStiffnessEstimator(inner),  # frozen at its first read
+    ],
+    ids=["scaled", "blind", "frozen"],
+)
+def test_a_wrong_estimate_keeps_the_fused_path(wrap) -> None:
+    """The campaign's estimate faults wrap the RLS: the fused tick runs it and shows the
+    controller the wrapper's K̂, read when the readable tick reads it."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+
+    def estimator() -> sm.StiffnessEstimator:
+        return wrap(sm.estimation.make_estimator(problem.controller))
+
+    fast = _controller(problem, "daqp", fused_tick=True, estimator=estimator())
+    slow = _controller(problem, "daqp", fused_tick=False, estimator=estimator())
+    assert fast.fused is not None
+    carried = 0
+    for k in range(len(episode)):
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        carried += fast.fused.active
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+    assert carried > 3000
+    assert fast.estimator.updates == slow.estimator.updates
+
+
+def test_replacing_a_part_hands_over_to_the_readable_tick() -> None:
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    for k in range(2000):
+        fast.step(episode.q[k], episode.wrench[k])
+    assert fast.fused.active
+    calls = []
+
+    class Counting(sm.planning.planner.QPPlanner):
+        def plan(self, request):
+            calls.append(1)
+            return super().plan(request)
+
+    fast.planner = Counting(sm.planning.solvers.DaqpWorkspace())
+    fast.step(episode.q[2000], episode.wrench[2000])
+    assert calls == [1]
+    assert not fast.fused.active
 
 
 def test_a_spike_hands_the_tick_to_the_readable_path_and_back() -> None:

@@ -166,6 +166,10 @@ class WrappedEstimator(StiffnessEstimator):
         inner: the estimator to wrap.
     """
 
+    #: Only the K̂ the controller sees differs from ``inner``'s: the fused tick
+    #: (:mod:`safe_manip.fused`) runs the wrapped estimator and asks this one for ``stiffness``.
+    passes_through = True
+
     def __init__(self, inner: StiffnessEstimator) -> None:
         if not isinstance(inner, StiffnessEstimator):
             raise InvalidArgumentError("inner", f"must be a StiffnessEstimator, got {inner!r}")
