@@ -1400,7 +1400,7 @@ class FusedTick:
             and m.bound._last_pose is not None
             and m.monitor._last_pose is not None
             and m.energy._last is not None
-            and est._reference is not None  # type: ignore[attr-defined]
+            and est._reference is not None
             and (m.trail._trail or m.trail._start is not None)
             and math.isfinite(m.bound.value)
         )
@@ -1411,8 +1411,8 @@ class FusedTick:
         self.active = True
         est = self._inner
         # The filter works on the arrays themselves meanwhile (its uncertainty stays current).
-        est.filter.P = self.state.mats[M_P]  # type: ignore[attr-defined]
-        est.filter.theta = self.state.mats[M_THETA]  # type: ignore[attr-defined]
+        est.filter.P = self.state.mats[M_P]
+        est.filter.theta = self.state.mats[M_THETA]
 
     def _publish(self, K: np.ndarray) -> None:
         """Keep what the readable parts show in public current while the arrays hold the state:
@@ -1422,12 +1422,12 @@ class FusedTick:
         m.energy.energy = float(F[F_ENERGY])
         m.bound.value = float(F[F_VALUE])
         m.alpha = float(F[F_ALPHA])
-        est._K = K  # type: ignore[attr-defined]
-        est._updates = int(ints[I_UPDATES])  # type: ignore[attr-defined]
-        est._explore_until = int(ints[I_EXPLORE_UNTIL])  # type: ignore[attr-defined]
-        est._residual = float(F[F_RESIDUAL])  # type: ignore[attr-defined]
-        est.changes = int(ints[I_CHANGES])  # type: ignore[attr-defined]
-        est._excitation_level = float(F[F_EXC_LEVEL])  # type: ignore[attr-defined]
+        est._K = K
+        est._updates = int(ints[I_UPDATES])
+        est._explore_until = int(ints[I_EXPLORE_UNTIL])
+        est._residual = float(F[F_RESIDUAL])
+        est.changes = int(ints[I_CHANGES])
+        est._excitation_level = float(F[F_EXC_LEVEL])
 
     def store(self) -> None:
         """Hand the state back to the readable parts."""
