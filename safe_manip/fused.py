@@ -734,9 +734,10 @@ def plan(
         flags: written: ``G_CLASSIFY``, ``G_EXPLORING``.
 
     Returns:
-        (code ``ADVANCE_OK`` or ``ADVANCE_GOAL``, budget, α̂, task error, limit value, the damped
-        inverse of S J (n, 6), the tick QP (P, q, A, lower, upper, lb, ub) and, with DAQP, its
-        scaled rows (P_y, q_y, rows, upper, lower, d)); arrays empty with ``ADVANCE_GOAL``.
+        (code ``ADVANCE_OK`` or ``ADVANCE_GOAL``, budget, α̂, task error, limit value, k, flat):
+        ``flat`` holds the damped inverse of S J and the tick QP (:func:`qp_views`) and, with
+        DAQP, its scaled rows, k of them (:func:`daqp_views`); empty with ``ADVANCE_GOAL``.
+        One array rather than fourteen: each array handed back to Python costs ~0.3 µs.
     """
     length = c[C_LENGTH]
     w_plan = out[0]
@@ -765,7 +766,7 @@ def plan(
     out[1] = error
     out[3] = excitation
     if task_error < c[C_GOAL_TOL]:
-        return _nothing(ADVANCE_GOAL, budget, alpha, task_error)
+        return ADVANCE_GOAL, budget, alpha, task_error, 0.0, 0, np.zeros(0)
 
     # --- The tick QP (build_default_qp), with the arm's damped least squares.
     row_scale = arm[3, :6]
@@ -792,13 +793,72 @@ def plan(
         arm[1],
         arm[2],
     )
+    n, m = q.shape[0], A.shape[0]
+    k = 0
     if c[C_DAQP] > 0.0:  # DaqpWorkspace's arrays
-        scaled = kernels.scaled_rows(P, q_cost, A, lower, upper, lb, ub, qp_alpha)
-    else:
-        e1, e2 = np.zeros(0), np.zeros((0, 0))
-        scaled = (e2, e1, e2, e1, e1, e1)
-    qp_arrays = (inverse, P, q_cost, A, lower, upper, lb, ub)
-    return (ADVANCE_OK, budget, alpha, task_error, limit_value, *qp_arrays, *scaled)
+        P_y, q_y, rows, up, low, d = kernels.scaled_rows(
+            P, q_cost, A, lower, upper, lb, ub, qp_alpha
+        )
+        k = rows.shape[0]
+    flat = np.empty(_flat_size(n, m, k, c[C_DAQP] > 0.0))
+    at = _put(flat, 0, np.ascontiguousarray(inverse).ravel())
+    at = _put(flat, at, P.ravel())
+    at = _put(flat, at, A.ravel())
+    for vector in (q_cost, lower, upper, lb, ub):
+        at = _put(flat, at, vector)
+    if c[C_DAQP] > 0.0:
+        at = _put(flat, at, P_y.ravel())
+        at = _put(flat, at, rows.ravel())
+        for vector in (q_y, up, low, d):
+            at = _put(flat, at, vector)
+    return ADVANCE_OK, budget, alpha, task_error, limit_value, k, flat
+
+
+@njit(cache=True)
+def _put(flat: np.ndarray, at: int, values: np.ndarray) -> int:
+    flat[at : at + values.shape[0]] = values
+    return at + values.shape[0]
+
+
+@njit(cache=True)
+def _flat_size(n: int, m: int, k: int, daqp: bool) -> int:
+    size = 6 * n + 49 + 7 * m + 7 + 2 * m + 14
+    return size + (49 + 7 * k + 7 + 2 * (7 + k) + 7 if daqp else 0)
+
+
+@njit(cache=True)
+def qp_views(flat: np.ndarray, n: int, m: int) -> tuple[Any, ...]:
+    """The damped inverse of S J and the tick QP in :func:`plan`'s flat array: (inverse (n, 6),
+    P (7, 7), A (m, 7), q (7,), lower (m,), upper (m,), lb (7,), ub (7,))."""
+    at = 0
+    inverse = flat[at : at + 6 * n].reshape(n, 6)
+    at += 6 * n
+    P = flat[at : at + 49].reshape(7, 7)
+    at += 49
+    A = flat[at : at + 7 * m].reshape(m, 7)
+    at += 7 * m
+    q_cost = flat[at : at + 7]
+    at += 7
+    lower = flat[at : at + m]
+    at += m
+    upper = flat[at : at + m]
+    at += m
+    return inverse, P, A, q_cost, lower, upper, flat[at : at + 7], flat[at + 7 : at + 14]
+
+
+def daqp_views(flat: np.ndarray, n: int, m: int, k: int) -> tuple[np.ndarray, ...]:
+    """DAQP's arrays in :func:`plan`'s flat array: (P_y, q_y, rows (k, 7), upper, lower, d)."""
+    at = 6 * n + 49 + 7 * m + 7 + 2 * m + 14
+    P_y = flat[at : at + 49].reshape(7, 7)
+    at += 49
+    rows = flat[at : at + 7 * k].reshape(k, 7)
+    at += 7 * k
+    q_y = flat[at : at + 7]
+    at += 7
+    up = flat[at : at + 7 + k]
+    at += 7 + k
+    low = flat[at : at + 7 + k]
+    return P_y, q_y, rows, up, low, flat[at + 7 + k : at + 14 + k]
 
 
 @njit(cache=True)
@@ -843,18 +903,8 @@ def advance(
         flags,
     )
     if code == ADVANCE_READABLE:
-        return _nothing(ADVANCE_READABLE, 0.0, 0.0, 0.0)
+        return ADVANCE_READABLE, 0.0, 0.0, 0.0, 0.0, 0, np.zeros(0)
     return plan(q, R, p, J, mats[M_K], budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags)
-
-
-@njit(cache=True)
-def _nothing(code: int, budget: float, alpha: float, task_error: float) -> tuple[Any, ...]:
-    """advance()'s answer without a QP (the same tuple type as with one)."""
-    e1 = np.zeros(0)
-    e2 = np.zeros((0, 0))
-    qp_arrays = (e2, e2, e1, e2, e1, e1, e1, e1)
-    scaled = (e2, e1, e2, e1, e1, e1)
-    return (code, budget, alpha, task_error, 0.0, *qp_arrays, *scaled)
 
 
 # ---------------------------------------------------------------------------- finish
@@ -874,16 +924,11 @@ def finish(
     status: int,
     slack: float,
     active: bool,
-    A: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
+    flat: np.ndarray,
     limit_value: float,
     gamma: float,
     q: np.ndarray,
     J: np.ndarray,
-    inverse: np.ndarray,
     arm: np.ndarray,
     c: np.ndarray,
     budget: float,
@@ -902,9 +947,8 @@ def finish(
         raw: ``x`` (7,) is the solver's raw answer (NaN: none) to verify as
             ``planning.solvers._finish`` does; otherwise ``x[:6]``, ``status`` (``S_*``),
             ``slack`` and ``active`` are an already verified outcome.
-        A, lower, upper, lb, ub, limit_value, gamma: the tick QP.
-        q, J, inverse, arm: the joints, the Jacobian, the damped inverse of S J and the arm's
-            rows (q_lower, q_upper, v_max, S).
+        flat, limit_value, gamma: the tick QP (:func:`plan`'s flat array, its h(w_e) and γ).
+        q, J, arm: the joints, the Jacobian and the arm's rows (q_lower, q_upper, v_max, S).
         c: the constants; budget, exploring: from :func:`advance`; K, w_plan: K̂ and the wrench
             planned on.
         rings, meta: the state (the pending motions, with a latency).
@@ -917,6 +961,8 @@ def finish(
         (status code ``T_*``, slack).
     """
     notes[:] = 0.0
+    n = q.shape[0]
+    inverse, _, A, _, lower, upper, lb, ub = qp_views(flat, n, 1 + N_TWIST + n)
     twist = np.zeros(6)
     if raw:
         finite = True
@@ -954,7 +1000,6 @@ def finish(
         return T_SOLVER_FAILURE, slack
 
     # Twist → q̇ (Arm.twist_to_qdot), then scaled into the budget on what the joints achieve.
-    n = q.shape[0]
     dt = c[C_DT]
     row_scale = arm[3, :6]
     scaled = row_scale * twist
@@ -1537,8 +1582,7 @@ class FusedTick:
                 out,
                 flags,
             )
-        code, budget, alpha, task_error, limit_value, inverse, P, q_cost, A = answer[:9]
-        lower, upper, lb, ub = answer[9:13]
+        code, budget, alpha, task_error, limit_value, k, flat = answer
         m.alpha = float(alpha)
         w_plan = out[0].copy()
         pose = None
@@ -1549,38 +1593,28 @@ class FusedTick:
             pose = pose or pin.SE3(R.copy(), p.copy())
             m.atlas.update(pose, K, w_plan.copy())
         region = m.atlas.active
+        constraint = region.constraint if region is not None else None
         w_max = c[C_W_MAX]
-        info: dict[str, Any] = {
-            "alpha": float(alpha),
-            "wrench_ratio": float(s.F[F_READING_NORM]) / w_max,
-            "wrench_bound": float(s.F[F_VALUE]) / w_max,
-            "task_error": float(task_error),
-            "constraint": region.constraint if region is not None else None,
-        }
+        ratio = s.F[F_READING_NORM] / w_max
+        bound = s.F[F_VALUE] / w_max
         if code == ADVANCE_GOAL:
             self._commit_still()
             return _FusedResult(
-                np.zeros(n), np.zeros(6), Status.GOAL_REACHED, w_plan, K.copy(), **info
+                np.zeros(n),
+                np.zeros(6),
+                Status.GOAL_REACHED,
+                w_plan,
+                K.copy(),
+                constraint,
+                alpha=alpha,
+                wrench_ratio=ratio,
+                wrench_bound=bound,
+                task_error=task_error,
             )
-
-        error = out[1].copy()
-        tick = _LazyTick(
-            P,
-            q_cost,
-            A,
-            lower,
-            upper,
-            lb,
-            ub,
-            error,
-            w_plan,
-            alpha=alpha,
-            limit_value=limit_value,
-            qp=self._qp,
-        )
+        tick = _LazyTick(flat, n, out[1].copy(), w_plan, alpha, limit_value, self._qp)
         message = ""
         if self._daqp:
-            P_y, q_y, rows, up, low, d = answer[13:]
+            P_y, q_y, rows, up, low, d = daqp_views(flat, n, 7 + n, k)
             start = time.perf_counter()
             try:
                 x, _, flag, _ = _daqp.solve(P_y, q_y, rows, up, low)
@@ -1589,7 +1623,7 @@ class FusedTick:
             solve_time = time.perf_counter() - start
             if x is not None and flag < 1:
                 message = f"daqp exit flag {flag}"
-            x_answer = np.asarray(x, dtype=float) / d if x is not None and flag >= 1 else _NAN7
+            x_answer = x / d if x is not None and flag >= 1 else _NAN7
             raw, status, slack, active = True, S_OPTIMAL, 0.0, False
         else:
             outcome: SolveOutcome = self._solver.solve(tick.problem)
@@ -1606,16 +1640,11 @@ class FusedTick:
             status,
             slack,
             active,
-            A,
-            lower,
-            upper,
-            lb,
-            ub,
+            flat,
             limit_value,
             self._gamma,
             q,
             J,
-            inverse,
             self._arm_rows,
             c,
             budget,
@@ -1637,29 +1666,25 @@ class FusedTick:
             message = f"{why}; scaled by {notes[N_SOLVE_SCALE]:.3g}"
         elif raw and code == T_SOLVER_FAILURE and not message:
             message = "solver returned no finite solution"
-        info["problem"] = tick
-        info["solve_time"] = solve_time
-        if code == T_SOLVER_FAILURE:
+        if code in (T_SOLVER_FAILURE, T_NON_FINITE):
             self._commit_still()
+            failed = code == T_SOLVER_FAILURE
             return _FusedResult(
                 np.zeros(n),
                 np.zeros(6),
                 Status.HOLD_SOLVER_FAILURE,
-                w_plan,
+                w_plan if failed else np.zeros(6),
                 K.copy(),
-                message=message or "solver failed: holding still",
-                **info,
-            )
-        if code == T_NON_FINITE:
-            self._commit_still()
-            return _FusedResult(
-                np.zeros(n),
-                np.zeros(6),
-                Status.HOLD_SOLVER_FAILURE,
-                np.zeros(6),
-                K.copy(),
-                message="non-finite command",
-                **info,
+                constraint,
+                tick,  # type: ignore[arg-type]  # read back as a TickQP (_FusedResult.problem)
+                solve_time,
+                alpha,
+                ratio,
+                bound,
+                task_error,
+                message=(message or "solver failed: holding still")
+                if failed
+                else ("non-finite command"),
             )
         if notes[N_BUDGET_SCALE]:
             scale = notes[N_BUDGET_SCALE]
@@ -1673,9 +1698,15 @@ class FusedTick:
             _STATUSES[code],
             out[1].copy(),
             K.copy(),
-            slack=float(slack),
-            message=message,
-            **info,
+            constraint,
+            tick,  # type: ignore[arg-type]
+            solve_time,
+            alpha,
+            ratio,
+            bound,
+            task_error,
+            slack,
+            message,
         )
 
     def _commit_still(self) -> None:
@@ -1703,21 +1734,31 @@ _NAN7 = np.full(N_VARS, np.nan)  # (writeable: a read-only array is another numb
 
 
 class _LazyTick:
-    """The tick's ``TickQP``, built on first use (a solver wrapper or an observer asking)."""
+    """The tick's ``TickQP``, built from :func:`plan`'s flat array on first use (a solver
+    wrapper, a recorder or the user asking for ``StepResult.problem``)."""
 
-    __slots__ = ("_args", "_tick", "alpha")
+    __slots__ = ("_flat", "_n", "_tick", "alpha", "error", "limit_value", "qp", "wrench")
 
-    def __init__(self, *arrays: Any, alpha: float, limit_value: float, qp: np.ndarray) -> None:
-        P, q_cost, A, lower, upper, lb, ub, error, wrench = arrays
+    def __init__(
+        self,
+        flat: np.ndarray,
+        n: int,
+        error: np.ndarray,
+        wrench: np.ndarray,
+        alpha: float,
+        limit_value: float,
+        qp: np.ndarray,
+    ) -> None:
+        self._flat, self._n = flat, n
+        self.error, self.wrench, self.limit_value, self.qp = error, wrench, limit_value, qp
         self.alpha = alpha if math.isfinite(alpha) and alpha > 0.0 else DEFAULT_ALPHA
-        self._args = (P, q_cost, A, lower, upper, lb, ub, error, wrench, limit_value, qp)
         self._tick: TickQP | None = None
 
     @property
     def problem(self) -> TickQP:
         if self._tick is None:
-            P, q_cost, A, lower, upper, lb, ub, error, wrench, limit_value, qp = self._args
-            n_rows = A.shape[0] - 1 - N_TWIST
+            n, qp = self._n, self.qp
+            _, P, A, q_cost, lower, upper, lb, ub = qp_views(self._flat, n, 1 + N_TWIST + n)
             self._tick = TickQP(
                 P,
                 q_cost,
@@ -1725,10 +1766,10 @@ class _LazyTick:
                 lb,
                 ub,
                 alpha=float(self.alpha),
-                pose_error=error,
-                wrench=wrench,
+                pose_error=self.error,
+                wrench=self.wrench,
                 wrench_limit=float(qp[8]),
-                limit_value=float(limit_value),
+                limit_value=float(self.limit_value),
                 limit_row=A[0, :N_TWIST],
                 wrench_rate=A[1 : 1 + N_TWIST, :N_TWIST],
                 trust=float(qp[12]),
@@ -1736,7 +1777,7 @@ class _LazyTick:
                 part_rows={
                     "wrench_limit": slice(0, 1),
                     "trust_region": slice(1, 1 + N_TWIST),
-                    "joint_limits": slice(1 + N_TWIST, 1 + N_TWIST + n_rows),
+                    "joint_limits": slice(1 + N_TWIST, 1 + N_TWIST + n),
                 },
             )
         return self._tick
