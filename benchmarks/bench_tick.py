@@ -62,11 +62,16 @@ def _first_timed_tick(traj: bench_step.Trajectory) -> int:
 
 
 class StepRunner:
-    """One safe-manip configuration fed the recording tick by tick."""
+    """One safe-manip configuration fed the recording tick by tick (``fused=False``: the
+    readable tick, the fused one switched off)."""
 
-    def __init__(self, label: str, problem, traj, first: int, **planning: Any) -> None:
+    def __init__(
+        self, label: str, problem, traj, first: int, fused: bool = True, **planning: Any
+    ) -> None:
         self.label = label
         self.manip = _controller(problem, **planning)
+        if not fused:
+            self.manip.fused = None
         self.traj = traj
         for k in range(first):
             self.manip.step(traj.q[k], traj.wrench[k])
@@ -141,6 +146,66 @@ class DaqpFloor:
     def tick(self, k: int) -> None:
         P, q, rows, upper, lower, _ = self.arrays[k % self.n]
         self.daqp.solve(P, q, rows, upper, lower)
+
+
+def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
+    """The fused tick's stages, timed inside ``step()`` on the DAQP path: the Pinocchio call,
+    ``fused.advance``, DAQP's solve, ``fused.finish``, and the rest (the Python around them).
+
+    Each stage is wrapped in a timer for this run only (~0.3 µs per wrapper, counted in the
+    stage): not interleaved with the peers, a separate pass over the same ticks.
+    """
+    import types
+
+    import pinocchio as pin
+
+    from safe_manip import fused
+
+    manip = _controller(problem, solver="daqp")
+    for k in range(first):
+        manip.step(traj.q[k], traj.wrench[k])
+    times: dict[str, list[int]] = {}
+    clock = time.perf_counter_ns
+
+    def timed(function: Any, label: str) -> Any:
+        out = times.setdefault(label, [])
+
+        def call(*args: Any) -> Any:
+            t0 = clock()
+            result = function(*args)
+            out.append(clock() - t0)
+            return result
+
+        return call
+
+    kinematics = types.SimpleNamespace(
+        computeFrameJacobian=timed(pin.computeFrameJacobian, "Pinocchio: frame Jacobian (FK)"),
+        updateFramePlacement=timed(pin.updateFramePlacement, "Pinocchio: tool placement"),
+        ReferenceFrame=pin.ReferenceFrame,
+        SE3=pin.SE3,
+    )
+    solver = types.SimpleNamespace(solve=timed(fused._daqp.solve, "DAQP solve (its Python call)"))
+    saved = (fused.pin, fused._daqp, fused.advance, fused.finish)
+    fused.pin, fused._daqp = kinematics, solver  # type: ignore[assignment]
+    fused.advance = timed(fused.advance, "fused.advance")  # type: ignore[assignment]
+    fused.finish = timed(fused.finish, "fused.finish")  # type: ignore[assignment]
+    steps: list[int] = []
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(first, len(traj.q)):
+            t0 = clock()
+            manip.step(traj.q[k], traj.wrench[k])
+            steps.append(clock() - t0)
+    finally:
+        gc.enable()
+        fused.pin, fused._daqp, fused.advance, fused.finish = saved
+    medians = {label: float(np.median(v)) / 1e3 for label, v in times.items()}
+    total = float(np.median(steps)) / 1e3
+    result = {label: {"median": m} for label, m in medians.items()}
+    result["step() total"] = {"median": total}
+    result["the rest (Python around the calls)"] = {"median": total - sum(medians.values())}
+    return result
 
 
 def _percentiles(us: np.ndarray) -> dict[str, float]:
@@ -220,8 +285,16 @@ def main(argv: list[str] | None = None) -> int:
     first = _first_timed_tick(traj)
     ticks = range(first, len(traj.q))
     runners: list[Any] = [
-        StepRunner("step: DAQP fast path", problem, traj, first, solver="daqp"),
-        StepRunner("step: OSQP fast path (default)", problem, traj, first, solver="osqp"),
+        StepRunner("step: DAQP fast path (fused tick)", problem, traj, first, solver="daqp"),
+        StepRunner("step: OSQP fast path (fused tick)", problem, traj, first, solver="osqp"),
+        StepRunner(
+            "step: DAQP, readable tick (compiled QP)",
+            problem,
+            traj,
+            first,
+            fused=False,
+            solver="daqp",
+        ),
         StepRunner(
             "step: DAQP, readable parts", problem, traj, first, solver="daqp", compiled=False
         ),
@@ -251,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": bench_step.machine_info(),
         "git_commit": bench_step.git_commit(),
         "ticks_us": timed,
+        "fused_stages_us": stage_breakdown(problem, traj, first),
         "first_call": {"disk_cache_warm": first_call(False), "disk_cache_cold": first_call(True)},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -274,6 +348,15 @@ def markdown(results: dict[str, Any]) -> str:
             f"| {label} | {r['n']} | {r['median']:.1f} | {r['p95']:.1f} | {r['p99']:.1f} "
             f"| {r['max']:.0f} |"
         )
+    lines += [
+        "",
+        "The fused tick's stages (DAQP path, medians, a separate instrumented pass):",
+        "",
+        "| stage | median µs |",
+        "|---|--:|",
+    ]
+    for label, r in results["fused_stages_us"].items():
+        lines.append(f"| {label} | {r['median']:.1f} |")
     for which, r in results["first_call"].items():
         lines.append(
             f"\nfirst call ({which.replace('_', ' ')}): import {r['import_s']:.2f} s, "

@@ -291,6 +291,20 @@ def _pose(poses: np.ndarray, row: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
+def _same_pose(poses: np.ndarray, a: int, b: int) -> bool:  # noqa: SIM110 - numba: no all(gen)
+    for i in range(12):
+        if poses[a, i] != poses[b, i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _relative(R: np.ndarray, p: np.ndarray, poses: np.ndarray, row: int) -> np.ndarray:
+    R_ref, p_ref = _pose(poses, row)
+    return _small_motion(R, p, R_ref, p_ref)
+
+
+@njit(cache=True)
 def _set_pose(poses: np.ndarray, row: int, R: np.ndarray, p: np.ndarray) -> None:
     poses[row, :9] = R.ravel()
     poses[row, 9:] = p
@@ -606,6 +620,7 @@ def measure(
         (code, the motion budget [m]).
     """
     n = q.shape[0]
+    R = np.ascontiguousarray(R)  # Pinocchio's is column-major
     # --- Checks that send the tick to the readable path, before anything changes.
     for i in range(n):
         if not abs(q[i]) <= c[C_MAX_ANGLE]:
@@ -622,8 +637,15 @@ def measure(
     length = c[C_LENGTH]
     kbar = c[C_KBAR]
     reading_norm = _wrench_norm(wrench, length)
+    # The bound, the monitor and the energy each move on from the last pose they saw — the
+    # same pose, in the steady state: one relative motion for the three then.
     R_b, p_b = _pose(poses, P_BOUND)
-    step = _motion_norm(_small_motion(R, p, R_b, p_b), length)
+    motion = _small_motion(R, p, R_b, p_b)
+    motion_m = (
+        motion if _same_pose(poses, P_MONITOR, P_BOUND) else _relative(R, p, poses, P_MONITOR)
+    )
+    motion_e = motion if _same_pose(poses, P_ENERGY, P_BOUND) else _relative(R, p, poses, P_ENERGY)
+    step = _motion_norm(motion, length)
     propagated = F[F_VALUE] + kbar * (step + c[C_ENV_SPEED] * c[C_DT])
     fresh = np.inf
     unseen = F[F_UNSEEN]
@@ -632,8 +654,7 @@ def measure(
         age = c[C_DELAY] + 0.5 * (c[C_WINDOW] - 1.0)
         fresh = reading_norm + c[C_NOISE] + kbar * (unseen + c[C_ENV_SPEED] * age * c[C_DT])
     value = min(fresh, propagated)
-    R_m, p_m = _pose(poses, P_MONITOR)
-    path = F[F_PATH] + _motion_norm(_small_motion(R, p, R_m, p_m), length)
+    path = F[F_PATH] + _motion_norm(motion_m, length)
     if not stale and _monitor_fails(wrench, path, rings, meta, c):
         return ADVANCE_READABLE, 0.0
     pending = 0.0
@@ -666,9 +687,7 @@ def measure(
         _push(rings[R_MEAN_PATH], meta, R_MEAN_PATH, np.array([mean / window]))
     vecs[V_LAST_READING] = wrench
     ints[I_HAS_READING] = 1
-    R_e, p_e = _pose(poses, P_ENERGY)
-    motion = _small_motion(R, p, R_e, p_e)
-    F[F_ENERGY] -= 0.5 * _dot(vecs[V_ENERGY_WRENCH] + wrench, motion)
+    F[F_ENERGY] -= 0.5 * _dot(vecs[V_ENERGY_WRENCH] + wrench, motion_e)
     _set_pose(poses, P_ENERGY, R, p)
     vecs[V_ENERGY_WRENCH] = wrench
     w_plan = wrench.copy()
@@ -739,6 +758,7 @@ def plan(
         DAQP, its scaled rows, k of them (:func:`daqp_views`); empty with ``ADVANCE_GOAL``.
         One array rather than fourteen: each array handed back to Python costs ~0.3 µs.
     """
+    R = np.ascontiguousarray(R)
     length = c[C_LENGTH]
     w_plan = out[0]
     twist_limit = out[2]

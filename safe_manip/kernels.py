@@ -342,6 +342,39 @@ def positive_definite(M: np.ndarray) -> bool:
 
 
 @njit(cache=True)
+def _inverse(M: np.ndarray) -> np.ndarray:
+    """M⁻¹ (n, n) by Gauss–Jordan elimination with partial pivoting, written out (LAPACK's
+    ``getrf``/``getri`` through ``np.linalg.inv`` cost ~2 µs at n = 6); LAPACK's inverse when a
+    pivot vanishes, so a singular M raises as ``np.linalg.inv`` does."""
+    n = M.shape[0]
+    a = M.copy()
+    inv = np.eye(n)
+    for col in range(n):
+        pivot = col
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > abs(a[pivot, col]):
+                pivot = r
+        if a[pivot, col] == 0.0:
+            return np.linalg.inv(M)
+        if pivot != col:
+            for j in range(n):
+                a[col, j], a[pivot, j] = a[pivot, j], a[col, j]
+                inv[col, j], inv[pivot, j] = inv[pivot, j], inv[col, j]
+        scale = 1.0 / a[col, col]
+        for j in range(n):
+            a[col, j] *= scale
+            inv[col, j] *= scale
+        for r in range(n):
+            if r != col:
+                factor = a[r, col]
+                if factor != 0.0:
+                    for j in range(n):
+                        a[r, j] -= factor * a[col, j]
+                        inv[r, j] -= factor * inv[col, j]
+    return inv
+
+
+@njit(cache=True)
 def damped_inverse(J_s: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
     """(n, 6) J_sᵀ (J_s J_sᵀ + λ² I)⁻¹ with the variable damping of
     :meth:`~safe_manip.arm.Arm.twist_to_qdot` (J_s⁻¹ when λ = 0 and n = 6).
@@ -349,16 +382,23 @@ def damped_inverse(J_s: np.ndarray, threshold: float, max_damping: float) -> np.
     σ_min >= ε is decided first by a Cholesky factorisation of J_s J_sᵀ − ε² I (positive
     definite exactly when σ_min > ε); only near a singularity is the SVD computed.
     """
-    gram = J_s @ J_s.T
+    n = J_s.shape[1]
+    gram = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(n):
+                acc += J_s[i, k] * J_s[j, k]
+            gram[i, j] = acc
     shifted = gram - threshold * threshold * np.eye(6)
     sigma_min = threshold if positive_definite(shifted) else np.linalg.svd(J_s)[1][-1]
     if sigma_min >= threshold:
-        if J_s.shape[1] == 6:
-            return np.linalg.inv(J_s)
+        if n == 6:
+            return _inverse(J_s)
         lam2 = 0.0
     else:
         lam2 = (1.0 - (sigma_min / threshold) ** 2) * max_damping**2
-    return J_s.T @ np.linalg.inv(gram + lam2 * np.eye(6))
+    return J_s.T @ _inverse(gram + lam2 * np.eye(6))
 
 
 @njit(cache=True)
