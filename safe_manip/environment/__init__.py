@@ -11,13 +11,14 @@ from .elements import (
     Region,
     RegionLimited,
 )
-from .spring_environment import SpringEnvironment
+from .spring_environment import EnvironmentState, SpringEnvironment
 
 __all__ = [
     "Box",
     "Bushing",
     "Element",
     "ElementState",
+    "EnvironmentState",
     "HalfSpace",
     "LineSpring",
     "Membrane",

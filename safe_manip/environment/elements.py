@@ -30,6 +30,32 @@ from ..spatial import rotate_screw, rotate_stiffness, shift_stiffness, shift_wre
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
 
+#: Bumped by every assignment to a parameter of a shipped element or region (and so by every
+#: construction of one): an environment's packed parameters (:meth:`SpringEnvironment.packed
+#: <safe_manip.environment.SpringEnvironment.packed>`) are current while it is unchanged.
+_generation = 0
+
+
+def generation() -> int:
+    """The parameter generation: changes whenever a shipped element or region is changed."""
+    return _generation
+
+
+class _Parameters:
+    """Parameters of a shipped element or region: every assignment is tracked (see
+    :func:`generation`), and an array assigned is stored as a read-only copy, so that what
+    the compiled evaluation packed cannot change behind its back. (A ``pinocchio.SE3`` is
+    stored as given: change a bushing's frame by assigning a new one.)"""
+
+    def __setattr__(self, name: str, value: object) -> None:
+        global _generation
+        if isinstance(value, np.ndarray):
+            stored = value.copy()
+            stored.setflags(write=False)
+            value = stored
+        _generation += 1
+        object.__setattr__(self, name, value)
+
 
 class ElementState(NamedTuple):
     """What one element does to the object at one pose (gripper point, task-frame axes)."""
@@ -66,7 +92,7 @@ def _at_gripper(
     return wrench, stiffness
 
 
-class LineSpring(Element):
+class LineSpring(_Parameters, Element):
     """A linear spring from a fixed point to a point of the object.
 
     Args:
@@ -184,7 +210,7 @@ def line_spring_states(springs: Sequence[LineSpring], pose: pin.SE3) -> list[Ele
     ]
 
 
-class Bushing(Element):
+class Bushing(_Parameters, Element):
     """A 6-DoF spring between a fixed frame and a frame of the object that coincide at rest.
 
     Args:
@@ -243,7 +269,7 @@ class Bushing(Element):
         return ElementState(wrench, K, energy, float(np.linalg.norm(w_att[:3])))
 
 
-class Membrane(Element):
+class Membrane(_Parameters, Element):
     """A pretensioned elastic sheet pressed at one point (the paper's Fig. 1).
 
     Modelled as a ring of ``n_springs`` pretensioned line springs in the sheet's plane, from
@@ -305,7 +331,7 @@ class Membrane(Element):
         rest = self.radius - tension / k
         angles = 2.0 * np.pi * np.arange(n_springs) / n_springs
         # The ring is in equilibrium when the contact point (`attachment`) is at `center`.
-        self.springs = [
+        self.springs: tuple[LineSpring, ...] = tuple(
             LineSpring(
                 self.center + self.radius * (np.cos(a) * ex + np.sin(a) * ey),
                 attach,
@@ -313,7 +339,7 @@ class Membrane(Element):
                 rest,
             )
             for a in angles
-        ]
+        )
         self._flat_energy = n_springs * 0.5 * k * (self.radius - rest) ** 2
 
     def state(self, pose: pin.SE3) -> ElementState:
@@ -334,7 +360,7 @@ class Membrane(Element):
         return ElementState(wrench, K, energy, float(np.linalg.norm(wrench[:3])))
 
 
-class HalfSpace:
+class HalfSpace(_Parameters):
     """The region {p : (p − point)·normal >= 0} of gripper positions (task frame).
 
     Args:
@@ -350,7 +376,7 @@ class HalfSpace:
         return bool((position - self.point) @ self.normal >= 0.0)
 
 
-class Box:
+class Box(_Parameters):
     """The axis-aligned box lower <= p <= upper of gripper positions (task frame) [m]."""
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray) -> None:
@@ -366,7 +392,7 @@ class Box:
 Region = HalfSpace | Box
 
 
-class RegionLimited(Element):
+class RegionLimited(_Parameters, Element):
     """An element that acts only while the gripper point is inside ``region``.
 
     This is how an environment gets distinct stiffness regions (Algorithm 2): e.g. a membrane

@@ -81,7 +81,7 @@ def displaced(element: Element, offset: Any) -> Element:
         moved.anchor = pin.SE3(element.anchor.rotation, element.anchor.translation + offset)  # type: ignore[attr-defined]
     elif isinstance(element, Membrane):
         moved.center = element.center + offset  # type: ignore[attr-defined]
-        moved.springs = [displaced(s, offset) for s in element.springs]  # type: ignore[attr-defined]
+        moved.springs = tuple(displaced(s, offset) for s in element.springs)  # type: ignore[attr-defined]
     else:
         raise InvalidArgumentError(
             "element", f"{type(element).__name__} has no anchor that an anchor_path can move"

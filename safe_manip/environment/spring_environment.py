@@ -3,19 +3,123 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import TypeGuard
+from typing import NamedTuple, TypeGuard
 
 import numpy as np
 import pinocchio as pin
 
 from .._validation import as_se3
 from ..exceptions import InvalidArgumentError
-from .elements import Element, ElementState, LineSpring, line_spring_states
+from . import elements as _elements
+from . import kernels
+from .elements import (
+    Box,
+    Bushing,
+    Element,
+    ElementState,
+    HalfSpace,
+    LineSpring,
+    Membrane,
+    RegionLimited,
+    line_spring_states,
+)
 
 
 def _vectorised(element: Element) -> TypeGuard[LineSpring]:
     """Whether ``element`` is evaluated by :func:`line_spring_states` (its state is unchanged)."""
     return isinstance(element, LineSpring) and type(element).state is LineSpring.state
+
+
+class EnvironmentState(NamedTuple):
+    """The environment at one pose: the sum over its elements, and each element's scalars.
+
+    Attributes:
+        wrench: w_e (6,) [N, N·m] on the gripper, about the gripper point.
+        stiffness: K (6, 6), δw_e = −K δξ.
+        energy: each element's stored energy (n,) [J].
+        force: each element's force magnitude (n,) [N].
+    """
+
+    wrench: np.ndarray
+    stiffness: np.ndarray
+    energy: np.ndarray
+    force: np.ndarray
+
+
+def _unchanged(element: object, cls: type, *methods: str) -> bool:
+    """Whether ``element`` is a ``cls`` whose ``methods`` are ``cls``'s own (not overridden)."""
+    return isinstance(element, cls) and all(
+        getattr(type(element), m) is getattr(cls, m) for m in methods
+    )
+
+
+def _region_row(region: object) -> list[float] | None:
+    if type(region) is HalfSpace:
+        return [float(kernels.HALF_SPACE), *region.point, *region.normal]
+    if type(region) is Box:
+        return [float(kernels.BOX), *region.lower, *region.upper]
+    return None
+
+
+def _spring_row(spring: LineSpring) -> list[float]:
+    return [*spring.anchor, *spring.attachment, spring.stiffness, spring.rest_length]
+
+
+def pack(elements: Iterable[Element]) -> kernels.PackedEnvironment | None:
+    """The elements' parameters as the compiled kernels take them
+    (:class:`~safe_manip.environment.kernels.PackedEnvironment`), or None if one of them is
+    not a shipped kind evaluated by its own ``state`` (a user-defined element, a subclass that
+    overrides ``state``, a region-limited element inside another): such an environment is
+    evaluated by the readable elements."""
+    springs: list[list[float]] = []
+    bushings: list[list[float]] = []
+    rows: list[list[int]] = []
+    flat: list[float] = []
+    regions: list[list[float]] = []
+    for element in elements:
+        region = -1
+        if _unchanged(element, RegionLimited, "state", "is_active"):
+            region_row = _region_row(element.region)  # type: ignore[attr-defined]
+            if region_row is None:
+                return None
+            region = len(regions)
+            regions.append(region_row)
+            element = element.element  # type: ignore[attr-defined]
+        if _unchanged(element, LineSpring, "state"):
+            rows.append([kernels.LINE_SPRING, len(springs), 1, region])
+            springs.append(_spring_row(element))  # type: ignore[arg-type]
+            flat.append(0.0)
+        elif _unchanged(element, Bushing, "state"):
+            b: Bushing = element  # type: ignore[assignment]
+            rows.append([kernels.BUSHING, len(bushings), 1, region])
+            bushings.append(
+                [
+                    *np.asarray(b.anchor.rotation).ravel(),
+                    *b.anchor.translation,
+                    *np.asarray(b.attachment.rotation).ravel(),
+                    *b.attachment.translation,
+                    *b.k_translation,
+                    *b.k_rotation,
+                ]
+            )
+            flat.append(0.0)
+        elif _unchanged(element, Membrane, "state"):
+            m: Membrane = element  # type: ignore[assignment]
+            rows.append([kernels.MEMBRANE, len(springs), len(m.springs), region])
+            springs.extend(_spring_row(spring) for spring in m.springs)
+            flat.append(m._flat_energy)
+        else:
+            return None
+    packed = kernels.PackedEnvironment(
+        springs=np.array(springs, dtype=float).reshape(-1, 8),
+        bushings=np.array(bushings, dtype=float).reshape(-1, 30),
+        elements=np.array(rows, dtype=np.int64).reshape(-1, 4),
+        flat_energy=np.array(flat, dtype=float),
+        regions=np.array(regions, dtype=float).reshape(-1, 7),
+    )
+    for array in packed:
+        array.setflags(write=False)
+    return packed
 
 
 class SpringEnvironment:
@@ -24,6 +128,11 @@ class SpringEnvironment:
     ``pose`` arguments are the object (gripper) pose in the task frame; results are about the
     gripper point, in task-frame axes. K is the true stiffness, δw_e = −K δξ, with the
     geometric stiffness of preload included (so it is asymmetric under load).
+
+    The shipped element kinds are evaluated by one compiled call
+    (:mod:`safe_manip.environment.kernels`, see :meth:`packed`); :meth:`states` is the
+    readable per-element path, the reference the kernels are tested against, and the path
+    for environments with a user-defined element.
 
     Args:
         elements: the elastic elements; at least one.
@@ -41,6 +150,41 @@ class SpringEnvironment:
         # Line springs (the common element, often many) are evaluated together, vectorised.
         self._batched = tuple(_vectorised(e) for e in self.elements)
         self._springs = [e for e in self.elements if _vectorised(e)]
+        self._packed: kernels.PackedEnvironment | None = None
+        self._packed_generation = -1
+
+    def packed(self) -> kernels.PackedEnvironment | None:
+        """The elements' parameters packed for the compiled kernels (None: an element is not
+        a shipped kind, see :func:`pack`). Packed again after any change of an element's
+        parameters (assignments are tracked), else cached."""
+        if self._packed_generation != _elements._generation:
+            self._packed = pack(self.elements)
+            self._packed_generation = _elements._generation
+        return self._packed
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled kernels evaluate this environment."""
+        return self.packed() is not None
+
+    def evaluate(self, pose: pin.SE3) -> EnvironmentState:
+        """The summed wrench and stiffness and each element's energy and force at ``pose``,
+        in one pass (compiled for the shipped element kinds)."""
+        as_se3(pose, "pose")
+        packed = self.packed()
+        if packed is not None:
+            return EnvironmentState(
+                *kernels.environment_state(pose.rotation, pose.translation, *packed)
+            )
+        states = self.states(pose, check=False)
+        wrench = np.zeros(6)
+        K = np.zeros((6, 6))
+        for s in states:
+            wrench += s.wrench
+            K += s.stiffness
+        energy = np.array([s.energy for s in states])
+        force = np.array([s.force for s in states])
+        return EnvironmentState(wrench, K, energy, force)
 
     def __len__(self) -> int:
         return len(self.elements)
@@ -61,12 +205,8 @@ class SpringEnvironment:
 
     def wrench_and_stiffness(self, pose: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
         """w_e (6,) and K (6, 6) in one pass."""
-        wrench = np.zeros(6)
-        K = np.zeros((6, 6))
-        for s in self.states(pose):
-            wrench += s.wrench
-            K += s.stiffness
-        return wrench, K
+        state = self.evaluate(pose)
+        return state.wrench, state.stiffness
 
     def wrench(self, pose: pin.SE3) -> np.ndarray:
         """w_e = [f; m] (6,) [N, N·m] on the gripper, about the gripper point."""
@@ -78,11 +218,11 @@ class SpringEnvironment:
 
     def energy(self, pose: pin.SE3) -> float:
         """Stored elastic energy [J]."""
-        return float(sum(s.energy for s in self.states(pose)))
+        return float(sum(self.evaluate(pose).energy.tolist()))
 
     def element_forces(self, pose: pin.SE3) -> np.ndarray:
         """Force magnitude in each element (n,) [N]."""
-        return np.array([s.force for s in self.states(pose)])
+        return self.evaluate(pose).force
 
     def active(self, pose: pin.SE3) -> np.ndarray:
         """Which elements act at ``pose`` (n,) bool: the stiffness region, as ground truth."""
