@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 
 from .config import SensorConfig
@@ -17,6 +15,10 @@ class ForceSensor:
     a stale sample repeats the previous reading; a dropout returns NaN (the controller must then
     hold still).
 
+    The filter keeps its window in a ring buffer with a running sum (the oldest sample
+    subtracted, the new one added); for a given seed the random draws come in a fixed order
+    (noise, spike, its signs, stale, dropout), so a run's readings are reproducible bit for bit.
+
     Args:
         config: noise, bias, filter and fault settings.
         seed: seed of the sensor's random generator.
@@ -29,7 +31,9 @@ class ForceSensor:
         self._noise = np.array([c.force_noise] * 3 + [c.torque_noise] * 3)
         self._bias = np.array([c.force_bias] * 3 + [c.torque_bias] * 3)
         self._spike = c.spike_magnitude * np.array([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])
-        self._window: deque[np.ndarray] = deque(maxlen=c.filter_window)
+        self._window = np.zeros((c.filter_window, 6))  # ring buffer of samples [N, N·m]
+        self._oldest = 0  # row of the oldest sample once the window is full
+        self._count = 0  # samples in the window
         self._sum = np.zeros(6)
         self._last = np.full(6, np.nan)
 
@@ -41,11 +45,16 @@ class ForceSensor:
             sample = sample + self._noise * self._rng.standard_normal(6)
         if c.spike_probability and self._rng.random() < c.spike_probability:
             sample = sample + self._spike * self._rng.choice([-1.0, 1.0], 6)
-        if len(self._window) == self._window.maxlen:
-            self._sum -= self._window[0]
-        self._window.append(sample)
+        row = self._oldest
+        if self._count == len(self._window):
+            self._sum -= self._window[row]
+            self._oldest = (row + 1) % len(self._window)
+        else:  # filling: the window's rows in order, the oldest at 0
+            row = self._count
+            self._count += 1
+        self._window[row] = sample
         self._sum += sample
-        reading = self._sum / len(self._window)
+        reading = self._sum / self._count
         if c.stale_probability and self._rng.random() < c.stale_probability:
             return self._last.copy()
         if c.dropout_probability and self._rng.random() < c.dropout_probability:
