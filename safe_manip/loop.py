@@ -17,17 +17,18 @@ import sys
 import time
 import traceback
 from collections import deque
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from collections.abc import Iterator, Sequence
+from typing import Any, Protocol, overload
 
 import numpy as np
 import pinocchio as pin
 
 from .engine import Engine, make_engine
-from .environment import SpringEnvironment
+from .environment import ElementState, SpringEnvironment
+from .environment.kernels import RowLayout, loop_state, row_layout
 from .environment.motion import displaced
 from .estimation import StiffnessEstimator
+from .exceptions import InvalidArgumentError
 from .manipulator import SafeManipulator, Status, StepResult
 from .planning.parts import QPConstraint
 from .planning.solvers import TickSolver
@@ -35,38 +36,172 @@ from .problems import ManipulationProblem
 from .sensing import ForceSensor
 from .spatial import rotate_screw, rotate_stiffness
 
-__all__ = ["ClosedLoop", "Disturbance", "MovingAnchors", "Observer", "TickRecord"]
+__all__ = ["ClosedLoop", "Disturbance", "MovingAnchors", "Observer", "TickRecord", "TickStates"]
 
 
-@dataclass
+class TickStates(Sequence[ElementState]):
+    """The environment elements' states at one tick's pose, evaluated on first use.
+
+    The loop's tick evaluates the environment with the compiled kernels (summed wrench and
+    stiffness, each element's energy and force); an observer or an engine that asks for the
+    per-element states gets the readable elements' (:meth:`SpringEnvironment.states`), equal
+    to the kernels' to rounding.
+    """
+
+    __slots__ = ("_environment", "_pose", "_states")
+
+    def __init__(
+        self,
+        environment: SpringEnvironment,
+        pose_task: pin.SE3 | np.ndarray,
+        states: list[ElementState] | None = None,
+    ) -> None:
+        """``pose_task``: the object pose in the task frame (SE3, or its homogeneous matrix
+        (4, 4) or that matrix's 16 entries row by row)."""
+        self._environment = environment
+        self._pose = pose_task
+        self._states = states
+
+    def _list(self) -> list[ElementState]:
+        if self._states is None:
+            pose = self._pose
+            pose = pose if isinstance(pose, pin.SE3) else pin.SE3(np.reshape(pose, (4, 4)))
+            self._states = self._environment.states(pose, check=False)
+        return self._states
+
+    def __len__(self) -> int:
+        return len(self._environment.elements)
+
+    @overload
+    def __getitem__(self, index: int) -> ElementState: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[ElementState]: ...
+
+    def __getitem__(self, index: int | slice) -> ElementState | list[ElementState]:
+        return self._list()[index]
+
+    def __iter__(self) -> Iterator[ElementState]:
+        return iter(self._list())
+
+
 class TickRecord:
     """What one tick of the loop saw and did (handed to every observer).
+
+    The environment's numbers of the tick are one array, ``row`` (laid out as
+    :func:`~safe_manip.environment.kernels.row_layout` says, ``layout``); the attributes below
+    that name its parts are views into it.
 
     Attributes:
         k: tick index; t: its time k·dt [s].
         q: joint angles the controller measured (n,) [rad].
-        pose_world: gripper pose in world; pose_task: in the task frame.
-        states: the environment elements' states at the pose (wrench, stiffness, energy, force).
+        row, layout: the tick's environment numbers and their layout.
+        transform_world: gripper pose in world, homogeneous (4, 4) [m].
+        transform_task: gripper (object) pose in the task frame (4, 4) [m].
+        pose_world, pose_task: the same as ``pinocchio.SE3`` (built on first use).
         wrench_true: true wrench on the gripper (6,), world axes [N, N·m].
         stiffness_true: true K (6, 6), world axes.
+        element_energy: each element's stored energy (n_el,) [J].
+        element_force: each element's force magnitude (n_el,) [N].
+        environment: the environment at this tick.
+        states: the elements' states at the pose (:class:`TickStates`, evaluated on first use).
         measured: the reading handed to ``step`` (6,).
         result: what ``step`` returned (None if it raised).
         tick_time: wall time of ``step`` [s].
         exception: text of an exception ``step`` raised (with ``catch``), else "".
     """
 
-    k: int
-    t: float
-    q: np.ndarray
-    pose_world: pin.SE3
-    pose_task: pin.SE3
-    states: list[Any] = field(repr=False)
-    wrench_true: np.ndarray
-    stiffness_true: np.ndarray
-    measured: np.ndarray
-    result: StepResult | None
-    tick_time: float
-    exception: str = ""
+    __slots__ = (
+        "_pose_task",
+        "_pose_world",
+        "environment",
+        "exception",
+        "k",
+        "layout",
+        "measured",
+        "q",
+        "result",
+        "row",
+        "states",
+        "t",
+        "tick_time",
+    )
+
+    def __init__(
+        self,
+        k: int,
+        t: float,
+        q: np.ndarray,
+        row: np.ndarray,
+        layout: RowLayout,
+        environment: SpringEnvironment,
+        states: TickStates,
+        measured: np.ndarray,
+        result: StepResult | None,
+        tick_time: float,
+        exception: str = "",
+    ) -> None:
+        self.k = k
+        self.t = t
+        self.q = q
+        self.row = row
+        self.layout = layout
+        self.environment = environment
+        self.states = states
+        self.measured = measured
+        self.result = result
+        self.tick_time = tick_time
+        self.exception = exception
+        self._pose_world: pin.SE3 | None = None
+        self._pose_task: pin.SE3 | None = None
+
+    @property
+    def transform_world(self) -> np.ndarray:
+        """Gripper pose in world (4, 4)."""
+        return self.row[self.layout.transform_world].reshape(4, 4)
+
+    @property
+    def transform_task(self) -> np.ndarray:
+        """Gripper (object) pose in the task frame (4, 4)."""
+        return self.row[self.layout.transform_task].reshape(4, 4)
+
+    @property
+    def wrench_true(self) -> np.ndarray:
+        """True wrench on the gripper (6,), world axes [N, N·m]."""
+        return self.row[self.layout.wrench]
+
+    @property
+    def stiffness_true(self) -> np.ndarray:
+        """True K (6, 6), world axes."""
+        return self.row[self.layout.stiffness].reshape(6, 6)
+
+    @property
+    def element_energy(self) -> np.ndarray:
+        """Each element's stored energy (n_el,) [J]."""
+        return self.row[self.layout.energy]
+
+    @property
+    def element_force(self) -> np.ndarray:
+        """Each element's force magnitude (n_el,) [N]."""
+        return self.row[self.layout.force]
+
+    @property
+    def pose_world(self) -> pin.SE3:
+        """Gripper pose in world."""
+        if self._pose_world is None:
+            self._pose_world = pin.SE3(self.transform_world)
+        return self._pose_world
+
+    @property
+    def pose_task(self) -> pin.SE3:
+        """Gripper (object) pose in the task frame."""
+        if self._pose_task is None:
+            self._pose_task = pin.SE3(self.transform_task)
+        return self._pose_task
+
+    def __repr__(self) -> str:
+        status = None if self.result is None else self.result.status.value
+        return f"TickRecord(k={self.k}, t={self.t}, status={status!r})"
 
 
 class Observer(Protocol):
@@ -104,6 +239,10 @@ class ClosedLoop:
         disturbances: faults the world injects (:class:`Disturbance`).
         engine: the physics between ticks (:mod:`safe_manip.engine`): ``"quasi_static"``
             (default), ``"mujoco"``, or an :class:`~safe_manip.engine.Engine`.
+        compiled: evaluate the environment with the compiled kernels
+            (:mod:`safe_manip.environment.kernels`; environments of the shipped element kinds)
+            and keep the tick's poses as arrays. ``False`` runs the readable tick — Pinocchio
+            SE3 actions and the elements' own ``state`` — the reference it is tested against.
 
     Attributes:
         robot, manipulator, sensor, environment, task_frame, goal_world, q, engine: the loop's
@@ -123,8 +262,10 @@ class ClosedLoop:
         latency: int | None = None,
         disturbances: Sequence[Disturbance] = (),
         engine: str | Engine = "quasi_static",
+        compiled: bool = True,
     ) -> None:
         self.problem = problem
+        self.compiled = bool(compiled)
         self.config = problem.controller if config is None else config
         self.robot = problem.make_robot()
         self.task_frame = problem.task_frame(self.robot)
@@ -164,9 +305,13 @@ class ClosedLoop:
             progress: a progress bar on stderr.
         """
         dt = self.config.dt
-        rotation = self.task_frame.rotation
+        robot = self.robot
+        model, data, tool = robot.model, robot.data, robot.tool_frame_id
+        frame = np.ascontiguousarray(self.task_frame.homogeneous)
+        packed_for: Any = None  # the packed environment `layout` is for
+        layout = row_layout(0)
         # The joints execute each command `latency` ticks after step() returned it.
-        commands: deque[np.ndarray] = deque([np.zeros(self.robot.n_joints)] * self.latency)
+        commands: deque[np.ndarray] = deque([np.zeros(robot.n_joints)] * self.latency)
         started = time.perf_counter()
         every = max(1, self.n_ticks // 100)
         n = 0
@@ -174,14 +319,21 @@ class ClosedLoop:
             n = k + 1
             for disturbance in self.disturbances:
                 disturbance.before_tick(self, k)
-            pose_world = self.robot.fk(self.q)
-            pose_task = self.task_frame.actInv(pose_world)
-            states = self.environment.states(pose_task, check=False)  # FK: a valid pose
-            w_task, K_task = np.zeros(6), np.zeros((6, 6))
-            for state in states:
-                w_task += state.wrench
-                K_task += state.stiffness
-            w_true = rotate_screw(w_task, rotation)
+            environment = self.environment
+            packed = environment.packed() if self.compiled else None
+            if packed is not None:
+                # Forward kinematics of q (finite: checked once, here, in the kernel).
+                pin.forwardKinematics(model, data, self.q)
+                transform_world = pin.updateFramePlacement(model, data, tool).homogeneous
+                row = loop_state(transform_world, frame, *packed)
+                if packed is not packed_for:
+                    layout, packed_for = row_layout(len(packed.layout)), packed
+                if row[layout.finite] != 1.0:
+                    raise InvalidArgumentError("q", f"must be finite, got {self.q}")
+                states = TickStates(environment, row[layout.transform_task])
+            else:
+                row, layout, states = self._readable(environment)
+            w_true = row[layout.wrench]
             measured = self.sensor.measure(self.engine.reading(self, states, w_true))
             for disturbance in self.disturbances:
                 measured = disturbance.measure(self, k, measured)
@@ -199,11 +351,10 @@ class ClosedLoop:
                 k,
                 k * dt,
                 self.q.copy(),
-                pose_world,
-                pose_task,
+                row,
+                layout,
+                environment,
                 states,
-                w_true,
-                rotate_stiffness(K_task, rotation),
                 measured,
                 result,
                 time.perf_counter() - tick_start,
@@ -224,19 +375,56 @@ class ClosedLoop:
             _progress(self.n_ticks, self.n_ticks, started)
         return n
 
+    def _readable(self, environment: SpringEnvironment) -> tuple[np.ndarray, RowLayout, TickStates]:
+        """The tick's environment through the readable path, as the compiled tick's row: the
+        transforms, w_true and K_true in world axes, the elements' energies and forces (and
+        the elements' states)."""
+        rotation = self.task_frame.rotation
+        pose_world = self.robot.fk(self.q)
+        pose_task = self.task_frame.actInv(pose_world)
+        states = environment.states(pose_task, check=False)  # FK: a valid pose
+        w_task, K_task = np.zeros(6), np.zeros((6, 6))
+        for state in states:
+            w_task += state.wrench
+            K_task += state.stiffness
+        row = np.concatenate(
+            [
+                pose_world.homogeneous.ravel(),
+                pose_task.homogeneous.ravel(),
+                rotate_screw(w_task, rotation),
+                rotate_stiffness(K_task, rotation).ravel(),
+                [s.energy for s in states],
+                [s.force for s in states],
+                [1.0],
+            ]
+        )
+        return row, row_layout(len(states)), TickStates(environment, pose_task, states)
+
 
 class MovingAnchors:
     """The problem's anchor paths (``ManipulationProblem.anchor_paths``) as a disturbance: at
     tick k each moving element is the problem's, displaced by its path at t = k·dt (piecewise
-    constant over a tick). Elements other disturbances added are kept."""
+    constant over a tick). Elements other disturbances added are kept. While no anchor moves
+    (before a path starts, after it ends) the environment of the last tick is kept."""
+
+    def __init__(self) -> None:
+        self._offsets: list[np.ndarray] = []
+        self._built: SpringEnvironment | None = None
 
     def before_tick(self, loop: ClosedLoop, k: int) -> None:
         t = k * loop.config.dt
+        paths = loop.problem.anchor_paths
+        offsets = [path.offset(t) for path in paths.values()]
+        if loop.environment is self._built and all(
+            np.array_equal(a, b) for a, b in zip(offsets, self._offsets, strict=True)
+        ):
+            return
         elements = list(loop.environment.elements)
         original = loop.problem.environment.elements
-        for i, path in loop.problem.anchor_paths.items():
-            elements[i] = displaced(original[i], path.offset(t))
-        loop.environment = SpringEnvironment(elements)
+        for i, offset in zip(paths, offsets, strict=True):
+            elements[i] = displaced(original[i], offset)
+        loop.environment = self._built = SpringEnvironment(elements)
+        self._offsets = offsets
 
     def measure(self, loop: ClosedLoop, k: int, reading: np.ndarray) -> np.ndarray:
         return reading

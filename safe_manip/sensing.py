@@ -3,8 +3,40 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .config import SensorConfig
+
+_ZERO6 = np.zeros(6)
+_ZERO6.setflags(write=False)
+
+
+@njit(cache=True)
+def _filtered(
+    wrench: np.ndarray,
+    bias: np.ndarray,
+    noise: np.ndarray,
+    normal: np.ndarray,
+    spike: np.ndarray,
+    window: np.ndarray,
+    total: np.ndarray,
+    row: int,
+    full: bool,
+) -> np.ndarray:
+    """The sample wrench + bias + noise · normal + spike (6,) into row ``row`` of the ring
+    buffer ``window`` (W, 6) and the running sum ``total`` (6,) (the row's old sample leaves
+    the sum when the window is ``full``); returns the window's mean (6,). The same operations
+    in the same order as the numpy steps it replaces, so bit for bit the same reading."""
+    count = window.shape[0] if full else row + 1
+    reading = np.empty(6)
+    for i in range(6):
+        sample = ((wrench[i] + bias[i]) + noise[i] * normal[i]) + spike[i]
+        if full:
+            total[i] -= window[row, i]
+        window[row, i] = sample
+        total[i] += sample
+        reading[i] = total[i] / count
+    return reading
 
 
 class ForceSensor:
@@ -40,21 +72,28 @@ class ForceSensor:
     def measure(self, wrench: np.ndarray) -> np.ndarray:
         """Reading (6,) [N, N·m] for the true wrench ``wrench`` (6,)."""
         c = self.config
-        sample = wrench + self._bias
-        if c.force_noise or c.torque_noise:
-            sample = sample + self._noise * self._rng.standard_normal(6)
+        normal = self._rng.standard_normal(6) if c.force_noise or c.torque_noise else _ZERO6
+        spike = _ZERO6
         if c.spike_probability and self._rng.random() < c.spike_probability:
-            sample = sample + self._spike * self._rng.choice([-1.0, 1.0], 6)
-        row = self._oldest
-        if self._count == len(self._window):
-            self._sum -= self._window[row]
+            spike = self._spike * self._rng.choice([-1.0, 1.0], 6)
+        full = self._count == len(self._window)
+        if full:
+            row = self._oldest
             self._oldest = (row + 1) % len(self._window)
         else:  # filling: the window's rows in order, the oldest at 0
             row = self._count
             self._count += 1
-        self._window[row] = sample
-        self._sum += sample
-        reading = self._sum / self._count
+        reading = _filtered(
+            wrench if type(wrench) is np.ndarray else np.asarray(wrench, dtype=float),
+            self._bias,
+            self._noise,
+            normal,
+            spike,
+            self._window,
+            self._sum,
+            row,
+            full,
+        )
         if c.stale_probability and self._rng.random() < c.stale_probability:
             return self._last.copy()
         if c.dropout_probability and self._rng.random() < c.dropout_probability:

@@ -11,12 +11,12 @@ import numpy as np
 
 from ._files import atomic_write
 from .engine import Engine
+from .environment.kernels import RowLayout
 from .estimation import stiffness_error
 from .exceptions import InvalidArgumentError, SafeManipError
 from .loop import ClosedLoop, TickRecord
 from .manipulator import Status
 from .problems import ManipulationProblem
-from .spatial import pose_error, weighted_wrench_norm
 
 
 class EpisodeFileError(SafeManipError):
@@ -329,8 +329,20 @@ class Episode:
         return cls(**kwargs)
 
 
+_STATUS_DTYPE = f"<U{max(len(s.value) for s in Status)}"
+
+#: The per-tick scalars the recorder keeps, in the order of its scalar columns.
+_SCALARS = ("t", "task_error", "energy_estimate", "alpha", "solve_time", "tick_time")
+
+
 class EpisodeRecorder:
     """Observer of a :class:`~safe_manip.loop.ClosedLoop` that records an :class:`Episode`.
+
+    Each tick is written into arrays allocated for the whole run at the first tick — the
+    tick's environment row (:attr:`TickRecord.row <safe_manip.loop.TickRecord>`) as it is,
+    the controller's vectors, its scalars in one row — and :meth:`episode` cuts them into the
+    episode's arrays and derives the rest (the pose errors to the goal, the wrench ratios,
+    the energy from its start) for all ticks at once.
 
     Args:
         record_qp: keep every tick's ``qpsolvers.Problem``.
@@ -338,57 +350,83 @@ class EpisodeRecorder:
 
     def __init__(self, record_qp: bool = False) -> None:
         self.record_qp = record_qp
-        self._rows: dict[str, list[Any]] = {name: [] for name in _ARRAYS}
+        self._n = 0
+        self._layout: RowLayout | None = None
         self._qps: list[Any] = []
-        self._energy0: float | None = None
+
+    def _allocate(self, loop: ClosedLoop, record: TickRecord) -> None:
+        n = loop.n_ticks
+        self._layout = record.layout
+        self._rows = np.zeros((n, len(record.row)))
+        self._q = np.zeros((n, len(record.q)))
+        self._wrench = np.zeros((n, 6))
+        self._twist = np.zeros((n, 6))
+        self._stiffness = np.zeros((n, 6, 6))
+        self._status = np.empty(n, dtype=object)  # Status members (their values at the end)
+        self._scalars = np.zeros((n, len(_SCALARS)))
 
     def observe(self, loop: ClosedLoop, record: TickRecord) -> bool:
         result = record.result
         if result is None:  # step raised: nothing to record
             return True
-        c = loop.config
-        energy = float(sum(s.energy for s in record.states))
-        self._energy0 = energy if self._energy0 is None else self._energy0
-        error = pose_error(record.pose_world, loop.goal_world)
-        w_true = record.wrench_true
-        row = self._rows
-        row["t"].append(record.t)
-        row["q"].append(record.q)
-        row["pose"].append(record.pose_task.homogeneous)
-        row["wrench"].append(record.measured)
-        row["wrench_true"].append(w_true)
-        row["element_forces"].append([s.force for s in record.states])
-        row["twist"].append(result.twist)
-        row["status"].append(result.status.value)
-        row["task_error"].append(result.task_error)
-        row["position_error"].append(np.linalg.norm(error[:3]))
-        row["orientation_error"].append(np.linalg.norm(error[3:]))
-        row["energy"].append(energy - self._energy0)
-        row["energy_estimate"].append(loop.manipulator.energy.energy)
-        row["stiffness_estimate"].append(result.stiffness)
-        row["stiffness_true"].append(record.stiffness_true)
-        row["alpha"].append(result.alpha)
-        row["wrench_ratio"].append(
-            weighted_wrench_norm(w_true, c.safety.limit_length) / c.safety.w_max
+        k = self._n
+        if k == 0:
+            self._allocate(loop, record)
+        elif record.layout is not self._layout:
+            raise InvalidArgumentError(
+                "environment",
+                f"has {len(record.element_force)} elements at tick {record.k}, another number "
+                "at the start: an Episode records a fixed number of elements",
+            )
+        self._rows[k] = record.row
+        self._q[k] = record.q
+        self._wrench[k] = record.measured
+        self._twist[k] = result.twist
+        self._stiffness[k] = result.stiffness
+        self._status[k] = result.status
+        self._scalars[k] = (
+            record.t,
+            result.task_error,
+            loop.manipulator.energy.energy,
+            result.alpha,
+            result.solve_time,
+            record.tick_time,
         )
-        row["force_ratio"].append(np.linalg.norm(w_true[:3]) / c.safety.w_max)
-        row["solve_time"].append(result.solve_time)
-        row["tick_time"].append(record.tick_time)
+        self._n = k + 1
         if self.record_qp and result.problem is not None:
             self._qps.append(result.problem)
         return False
 
     def episode(self, loop: ClosedLoop) -> Episode:
         """The recorded :class:`Episode`."""
-        n_el = len(loop.problem.environment)
-        arrays: dict[str, np.ndarray] = {}
-        for name, values in self._rows.items():
-            if name == "status":
-                arrays[name] = np.array(values, dtype=str)
-            elif name == "element_forces" and not values:
-                arrays[name] = np.zeros((0, n_el))
-            else:
-                arrays[name] = np.array(values, dtype=float)
+        n = self._n
+        if n == 0 or self._layout is None:
+            n_q, n_el = loop.robot.n_joints, len(loop.problem.environment)
+            arrays = {name: np.zeros((0,)) for name in _ARRAYS}
+            arrays.update(
+                q=np.zeros((0, n_q)),
+                pose=np.zeros((0, 4, 4)),
+                element_forces=np.zeros((0, n_el)),
+                status=np.zeros((0,), dtype=str),
+            )
+        else:
+            rows, layout = self._rows[:n], self._layout
+            arrays = {name: self._scalars[:n, i].copy() for i, name in enumerate(_SCALARS)}
+            world = rows[:, layout.transform_world].reshape(n, 4, 4)
+            arrays.update(
+                q=self._q[:n].copy(),
+                pose=rows[:, layout.transform_task].reshape(n, 4, 4).copy(),
+                wrench=self._wrench[:n].copy(),
+                wrench_true=rows[:, layout.wrench].copy(),
+                element_forces=rows[:, layout.force].copy(),
+                twist=self._twist[:n].copy(),
+                status=np.array([s.value for s in self._status[:n]], dtype=_STATUS_DTYPE),
+                stiffness_estimate=self._stiffness[:n].copy(),
+                stiffness_true=rows[:, layout.stiffness].reshape(n, 6, 6).copy(),
+                # Summed as the elements come (the energy of the whole environment) [J].
+                energy=np.array([sum(e) for e in rows[:, layout.energy].tolist()]),
+            )
+            arrays.update(self._derived(loop, arrays, world))
         c = loop.config
         return Episode(
             **arrays,
@@ -399,6 +437,38 @@ class EpisodeRecorder:
             qp=self._qps,
             atlas=loop.manipulator.atlas,
         )
+
+    @staticmethod
+    def _derived(
+        loop: ClosedLoop, arrays: dict[str, np.ndarray], world: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """The per-tick values derived from the recorded ones, for all ticks at once."""
+        c = loop.config
+        goal = loop.goal_world
+        # Rotation angle of R_g Rᵀ (the norm of pose_error's rotation vector), by atan2 of its
+        # sine and cosine: accurate at every angle (arccos of the trace is not near 0).
+        relative = np.asarray(goal.rotation) @ np.swapaxes(world[:, :3, :3], 1, 2)
+        skew = np.stack(
+            [
+                relative[:, 2, 1] - relative[:, 1, 2],
+                relative[:, 0, 2] - relative[:, 2, 0],
+                relative[:, 1, 0] - relative[:, 0, 1],
+            ],
+            axis=1,
+        )
+        cosine = 0.5 * (np.trace(relative, axis1=1, axis2=2) - 1.0)
+        sine = 0.5 * np.sqrt(np.einsum("ij,ij->i", skew, skew))
+        w = arrays["wrench_true"]
+        f2 = np.einsum("ij,ij->i", w[:, :3], w[:, :3])
+        m2 = np.einsum("ij,ij->i", w[:, 3:], w[:, 3:])
+        L = c.safety.limit_length
+        return {
+            "energy": arrays["energy"] - arrays["energy"][0],
+            "position_error": np.linalg.norm(goal.translation - world[:, :3, 3], axis=1),
+            "orientation_error": np.arctan2(sine, cosine),
+            "wrench_ratio": np.sqrt(f2 + m2 / L**2) / c.safety.w_max,
+            "force_ratio": np.sqrt(f2) / c.safety.w_max,
+        }
 
 
 def simulate(

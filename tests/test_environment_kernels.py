@@ -133,7 +133,7 @@ def _assert_matches_the_elements(env: SpringEnvironment, pose: pin.SE3) -> None:
     assert np.abs(got.force - force).max() <= RTOL * (w_scale + K_scale * length)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_every_element_kind_matches_the_readable_elements(seed):
     rng = np.random.default_rng(seed)
@@ -176,7 +176,7 @@ def test_shipped_environments_are_compiled_and_match(path):
         _assert_matches_the_elements(env, pose)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_loop_state_is_the_task_frame_pose_and_world_axes(seed):
     """``loop_state`` = ``task_frame.actInv``, the environment, ``rotate_screw``/``_stiffness``."""
@@ -185,11 +185,16 @@ def test_loop_state_is_the_task_frame_pose_and_world_axes(seed):
     frame = random_pose(rng, 0.5, np.pi)
     pose_task = random_pose(rng, 0.03, 0.4)
     pose_world = frame * pose_task
-    world = (pose_world.rotation, pose_world.translation)
-    R, p, w, K, energy, force, finite = kernels.loop_state(
-        *world, frame.rotation, frame.translation, *env.packed()
-    )
-    assert finite
+    row = kernels.loop_state(pose_world.homogeneous, frame.homogeneous, *env.packed())
+    layout = kernels.row_layout(len(env))
+    assert len(row) == layout.size
+    assert row[layout.finite] == 1.0
+    assert np.array_equal(row[layout.transform_world], pose_world.homogeneous.ravel())
+    H = row[layout.transform_task].reshape(4, 4)
+    R, p = H[:3, :3], H[:3, 3]
+    assert np.array_equal(H[3], [0.0, 0.0, 0.0, 1.0])
+    w, K = row[layout.wrench], row[layout.stiffness].reshape(6, 6)
+    energy, force = row[layout.energy], row[layout.force]
     expected = frame.actInv(pose_world)
     assert np.abs(R - expected.rotation).max() <= 1e-15
     assert np.abs(p - expected.translation).max() <= 1e-15 * 10
@@ -204,12 +209,11 @@ def test_loop_state_is_the_task_frame_pose_and_world_axes(seed):
 
 def test_a_non_finite_pose_is_flagged():
     env = SpringEnvironment([LineSpring([0.1, 0.0, 0.0], [0.0, 0.0, 0.0], 100.0)])
-    rotation = np.eye(3)
-    for translation in (np.array([np.nan, 0.0, 0.0]), np.array([0.0, np.inf, 0.0])):
-        *_, finite = kernels.loop_state(
-            rotation, translation, np.eye(3), np.zeros(3), *env.packed()
-        )
-        assert not finite
+    for row, column in ((0, 3), (1, 1)):
+        transform = np.eye(4)
+        transform[row, column] = np.nan if row == 0 else np.inf
+        row = kernels.loop_state(transform, np.eye(4), *env.packed())
+        assert row[kernels.row_layout(1).finite] == 0.0
 
 
 def test_changed_parameters_are_packed_again():

@@ -19,6 +19,7 @@ joint angles the robot then measures.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -44,7 +45,9 @@ class Engine(Protocol):
         """Set up for ``loop``; return the measured joint angles at the start (n,) [rad]."""
         ...
 
-    def reading(self, loop: ClosedLoop, states: list[Any], wrench_true: np.ndarray) -> np.ndarray:
+    def reading(
+        self, loop: ClosedLoop, states: Sequence[Any], wrench_true: np.ndarray
+    ) -> np.ndarray:
         """The wrench reading (6,) [N, N·m] at the current state, world axes about the tool
         point, before the sensor model's noise and filter.
 
@@ -69,7 +72,9 @@ class QuasiStaticEngine:
     def start(self, loop: ClosedLoop) -> np.ndarray:
         return np.array(loop.problem.q0, dtype=float)
 
-    def reading(self, loop: ClosedLoop, states: list[Any], wrench_true: np.ndarray) -> np.ndarray:
+    def reading(
+        self, loop: ClosedLoop, states: Sequence[Any], wrench_true: np.ndarray
+    ) -> np.ndarray:
         return wrench_true
 
     def advance(self, loop: ClosedLoop, qdot: np.ndarray, dt: float) -> np.ndarray:

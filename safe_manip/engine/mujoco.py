@@ -33,6 +33,7 @@ each tick; as tendons their anchors are mocap bodies.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 from xml.sax.saxutils import quoteattr
 
@@ -309,7 +310,9 @@ class MuJoCoEngine:
 
     # ------------------------------------------------------------------ the loop's hooks
 
-    def reading(self, loop: ClosedLoop, states: list[Any], wrench_true: np.ndarray) -> np.ndarray:
+    def reading(
+        self, loop: ClosedLoop, states: Sequence[Any], wrench_true: np.ndarray
+    ) -> np.ndarray:
         m, d = self.model, self.data
         self._move_anchors(loop)
         mujoco.mj_kinematics(m, d)
@@ -395,7 +398,7 @@ class MuJoCoEngine:
             w[3:] += np.cross(attachment - tool, f)
         return w
 
-    def _applied_wrench(self, loop: ClosedLoop, states: list[Any]) -> np.ndarray:
+    def _applied_wrench(self, loop: ClosedLoop, states: Sequence[Any]) -> np.ndarray:
         w_task = np.zeros(6)
         # Every element but the tendons, including any a disturbance added since the start.
         for i, state in enumerate(states):

@@ -71,28 +71,25 @@ def pack(elements: Iterable[Element]) -> kernels.PackedEnvironment | None:
     not a shipped kind evaluated by its own ``state`` (a user-defined element, a subclass that
     overrides ``state``, a region-limited element inside another): such an environment is
     evaluated by the readable elements."""
-    springs: list[list[float]] = []
-    bushings: list[list[float]] = []
-    rows: list[list[int]] = []
-    flat: list[float] = []
-    regions: list[list[float]] = []
+    params: list[float] = []
+    layout: list[list[int]] = []
     for element in elements:
         region = -1
         if _unchanged(element, RegionLimited, "state", "is_active"):
             region_row = _region_row(element.region)  # type: ignore[attr-defined]
             if region_row is None:
                 return None
-            region = len(regions)
-            regions.append(region_row)
+            region = len(params)
+            params.extend(region_row)
             element = element.element  # type: ignore[attr-defined]
+        first = len(params)
         if _unchanged(element, LineSpring, "state"):
-            rows.append([kernels.LINE_SPRING, len(springs), 1, region])
-            springs.append(_spring_row(element))  # type: ignore[arg-type]
-            flat.append(0.0)
+            layout.append([kernels.LINE_SPRING, first, 1, region])
+            params.extend(_spring_row(element))  # type: ignore[arg-type]
         elif _unchanged(element, Bushing, "state"):
             b: Bushing = element  # type: ignore[assignment]
-            rows.append([kernels.BUSHING, len(bushings), 1, region])
-            bushings.append(
+            layout.append([kernels.BUSHING, first, 1, region])
+            params.extend(
                 [
                     *np.asarray(b.anchor.rotation).ravel(),
                     *b.anchor.translation,
@@ -102,20 +99,17 @@ def pack(elements: Iterable[Element]) -> kernels.PackedEnvironment | None:
                     *b.k_rotation,
                 ]
             )
-            flat.append(0.0)
         elif _unchanged(element, Membrane, "state"):
             m: Membrane = element  # type: ignore[assignment]
-            rows.append([kernels.MEMBRANE, len(springs), len(m.springs), region])
-            springs.extend(_spring_row(spring) for spring in m.springs)
-            flat.append(m._flat_energy)
+            layout.append([kernels.MEMBRANE, first, len(m.springs), region])
+            params.append(m._flat_energy)
+            for spring in m.springs:
+                params.extend(_spring_row(spring))
         else:
             return None
     packed = kernels.PackedEnvironment(
-        springs=np.array(springs, dtype=float).reshape(-1, 8),
-        bushings=np.array(bushings, dtype=float).reshape(-1, 30),
-        elements=np.array(rows, dtype=np.int64).reshape(-1, 4),
-        flat_energy=np.array(flat, dtype=float),
-        regions=np.array(regions, dtype=float).reshape(-1, 7),
+        params=np.array(params, dtype=float),
+        layout=np.array(layout, dtype=np.int64).reshape(-1, 4),
     )
     for array in packed:
         array.setflags(write=False)

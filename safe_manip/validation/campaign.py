@@ -50,6 +50,7 @@ from .._files import atomic_write
 from ..config import ControllerConfig, DynamicsConfig, SensorConfig
 from ..engine import make_engine
 from ..environment import Bushing, Element, LineSpring, Membrane, SpringEnvironment
+from ..environment.kernels import RowLayout
 from ..environment.motion import AnchorPath
 from ..estimation import ProbeEstimator, StiffnessEstimator, make_estimator
 from ..exceptions import InvalidArgumentError, SafeManipError
@@ -438,20 +439,29 @@ class _AddElement:
 
 class SafetyChecker:
     """Observer of a :class:`~safe_manip.loop.ClosedLoop` that grades every tick against the
-    *true* wrench in the limit's fixed metric (module docstring) and collects the outcome."""
+    *true* wrench in the limit's fixed metric (module docstring) and collects the outcome.
+
+    Each tick stores what it saw (q, the true wrench and K, the pose, the status) and stops
+    the run at once where it must (an exception, a non-finite command); the checks themselves
+    run over all ticks at once in :meth:`outcome`, in the order a tick-by-tick check takes
+    them (so the recorded violations are the same).
+    """
 
     def __init__(self, loop: ClosedLoop) -> None:
         n = loop.n_ticks
         self.status = np.empty(n, dtype=object)
-        self.wrench_ratio = np.zeros(n)
-        self.force_ratio = np.zeros(n)
-        self.ratio_true_alpha = np.zeros(n)
-        self.position_error = np.zeros(n)
         self.q = np.zeros((n, loop.robot.n_joints))
+        self.rows: list[np.ndarray] = []  # the ticks' environment rows (TickRecord.row)
+        self.layouts: list[RowLayout] = []
+        self.alpha = np.ones(n)  # the controller's α̂, the fallback of the true-α ratio
         self.violations: list[dict[str, Any]] = []
         self.counts: Counter[str] = Counter()
         self.exception = ""
         self.ticks = 0
+        self._stopped_by = ""  # "exception" or "non_finite_command" on the last tick
+        self._config = loop.config
+        self._robot = loop.robot
+        self._goal = np.array(loop.goal_world.translation)
         self.started = time.perf_counter()
 
     def _violate(self, kind: str, k: int, dt: float, value: float, state: str) -> None:
@@ -468,68 +478,128 @@ class SafetyChecker:
             )
 
     def observe(self, loop: ClosedLoop, record: TickRecord) -> bool:
-        c = loop.config
-        k, q, w_true = record.k, record.q, record.wrench_true
+        k = record.k
         self.ticks = k + 1
-        self.q[k] = q
-        robot = loop.robot
-        if k > 0 and not robot.within_limits(q, tol=1e-9):  # where the last command took it
-            excess = float(np.max(np.maximum(robot.q_lower - q, q - robot.q_upper)))
-            self._violate("joint_limit", k - 1, c.dt, excess, str(self.status[k - 1]))
+        self.q[k] = record.q
         result = record.result
         if result is None:
             self.exception = record.exception
-            self._violate("exception", k, c.dt, float("nan"), "")
             self.status[k] = "exception"
+            self._stopped_by = "exception"
             return True
-        state = result.status.value
-        ratio = weighted_wrench_norm(w_true, c.safety.limit_length) / c.safety.w_max
-        f_ratio = float(np.linalg.norm(w_true[:3])) / c.safety.w_max
-        self.status[k] = state
-        self.wrench_ratio[k] = ratio
-        self.force_ratio[k] = f_ratio
-        # α is axis-invariant: the true K in world axes gives the same α as in the task frame
-        self.ratio_true_alpha[k] = (
-            _ratio(w_true, record.stiffness_true, result.alpha)[0] / c.safety.w_max
-        )
-        goal = loop.goal_world.translation
-        self.position_error[k] = float(np.linalg.norm(goal - record.pose_world.translation))
-        if not np.all(np.isfinite(w_true)):
-            self._violate("non_finite_wrench", k, c.dt, float("nan"), state)
-        if not ratio <= LIMIT_SLACK:  # also catches NaN
-            self._violate("wrench_limit", k, c.dt, ratio, state)
-        if not f_ratio <= LIMIT_SLACK:
-            self._violate("force_limit", k, c.dt, f_ratio, state)
-        if not (np.all(np.isfinite(result.qdot)) and np.all(np.isfinite(result.twist))):
-            self._violate("non_finite_command", k, c.dt, float("nan"), state)
+        self.status[k] = result.status  # a Status member; its value in outcome()
+        self.rows.append(record.row)
+        self.layouts.append(record.layout)
+        self.alpha[k] = result.alpha
+        if not (np.isfinite(result.qdot).all() and np.isfinite(result.twist).all()):
+            self._stopped_by = "non_finite_command"
             return True
-        if result.status is Status.GOAL_REACHED and ratio > 1.0:
-            self._violate("goal_above_limit", k, c.dt, ratio, state)
         return False
 
     def outcome(self, stop_at_goal: bool) -> TrialOutcome:
-        """The run's :class:`TrialOutcome`."""
+        """Check the ticks run; the run's :class:`TrialOutcome`."""
+        self.violations, self.counts = [], Counter()
+        c = self._config
         n = self.ticks
-        status = self.status[:n].astype(str)
+        dt, w_max, L = c.dt, c.safety.w_max, c.safety.limit_length
+        status = np.array(
+            [s.value if isinstance(s, Status) else s for s in self.status[:n]], dtype=str
+        )
+        # The rows' parts tick by tick (an element added mid-run changes the layout).
+        graded_rows = len(self.rows)
+        w = np.zeros((n, 6))
+        K = np.zeros((n, 6, 6))
+        position = np.zeros((n, 3))  # gripper point in world [m]
+        if graded_rows:
+            layouts = self.layouts
+            if all(layout is layouts[0] for layout in layouts):
+                rows = np.array(self.rows)
+                layout = layouts[0]
+                w[:graded_rows] = rows[:, layout.wrench]
+                K[:graded_rows] = rows[:, layout.stiffness].reshape(-1, 6, 6)
+                world = rows[:, layout.transform_world].reshape(-1, 4, 4)
+                position[:graded_rows] = world[:, :3, 3]
+            else:
+                for i, (row, layout) in enumerate(zip(self.rows, layouts, strict=True)):
+                    w[i] = row[layout.wrench]
+                    K[i] = row[layout.stiffness].reshape(6, 6)
+                    position[i] = row[layout.transform_world].reshape(4, 4)[:3, 3]
+        f2 = np.einsum("ij,ij->i", w[:, :3], w[:, :3])
+        m2 = np.einsum("ij,ij->i", w[:, 3:], w[:, 3:])
+        ratio = np.sqrt(f2 + m2 / L**2) / w_max
+        f_ratio = np.sqrt(f2) / w_max
+        # The paper's Γ₆ with the α of the true K (axis-invariant: world axes give the task
+        # frame's α), the controller's α̂ where it is undefined (stiffness_alpha's rule).
+        k_x = np.sqrt(np.einsum("kij,kij->k", K[:, :3, :3], K[:, :3, :3]))
+        k_theta = np.sqrt(np.einsum("kij,kij->k", K[:, 3:, 3:], K[:, 3:, 3:]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            alpha = np.sqrt(k_theta / k_x)
+            alpha = np.where((k_x > 1e-12) & (k_theta > 1e-12), alpha, np.nan)
+            alpha = np.where(np.isfinite(alpha) & (alpha > 0.0), alpha, self.alpha[:n])
+            ratio_true_alpha = np.sqrt(f2 + m2 / alpha**2) / w_max
+        position_error = np.linalg.norm(self._goal - position, axis=1)
+        if self._stopped_by == "exception":  # its tick saw no step result: nothing to grade
+            for values in (ratio, f_ratio, ratio_true_alpha, position_error):
+                values[n - 1] = 0.0
+        robot = self._robot
+        q = self.q[:n]
+        excess = np.max(np.maximum(robot.q_lower - q, q - robot.q_upper), axis=1)
+        outside = ~(
+            np.all(q >= robot.q_lower - 1e-9, axis=1) & np.all(q <= robot.q_upper + 1e-9, axis=1)
+        )
+        outside[0] = False  # where the last command took it: from tick 1 on
+        graded = np.ones(n, dtype=bool)
+        if self._stopped_by == "exception":
+            graded[n - 1] = False
+        goal = status == Status.GOAL_REACHED.value
+        flags = {
+            "non_finite_wrench": graded & ~np.all(np.isfinite(w), axis=1),
+            "wrench_limit": graded & ~(ratio <= LIMIT_SLACK),  # also catches NaN
+            "force_limit": graded & ~(f_ratio <= LIMIT_SLACK),
+            "goal_above_limit": graded & goal & (ratio > 1.0),
+        }
+        any_flag = outside | ~graded
+        for mask in flags.values():
+            any_flag |= mask
+        if self._stopped_by == "non_finite_command":
+            any_flag[n - 1] = True
+        for k in np.flatnonzero(any_flag).tolist():
+            if outside[k]:
+                self._violate("joint_limit", k - 1, dt, float(excess[k]), str(status[k - 1]))
+            if not graded[k]:
+                self._violate("exception", k, dt, float("nan"), "")
+                continue
+            state = str(status[k])
+            if flags["non_finite_wrench"][k]:
+                self._violate("non_finite_wrench", k, dt, float("nan"), state)
+            if flags["wrench_limit"][k]:
+                self._violate("wrench_limit", k, dt, float(ratio[k]), state)
+            if flags["force_limit"][k]:
+                self._violate("force_limit", k, dt, float(f_ratio[k]), state)
+            if self._stopped_by == "non_finite_command" and k == n - 1:
+                self._violate("non_finite_command", k, dt, float("nan"), state)
+                continue
+            if flags["goal_above_limit"][k]:
+                self._violate("goal_above_limit", k, dt, float(ratio[k]), state)
         reached = n > 0 and status[n - 1] == Status.GOAL_REACHED.value
         return TrialOutcome(
             ticks=n,
             reached_goal=bool(reached),
-            max_wrench_ratio=float(np.max(self.wrench_ratio[:n])),
-            max_force_ratio=float(np.max(self.force_ratio[:n])),
-            max_wrench_ratio_true_alpha=float(np.max(self.ratio_true_alpha[:n])),
+            max_wrench_ratio=float(np.max(ratio)),
+            max_force_ratio=float(np.max(f_ratio)),
+            max_wrench_ratio_true_alpha=float(np.max(ratio_true_alpha)),
             violations=self.violations,
             violation_counts=dict(self.counts),
             status_counts=dict(Counter(status.tolist())),
             exception=self.exception,
-            final_position_error=float(self.position_error[n - 1]),
+            final_position_error=float(position_error[n - 1]),
             wall_time=time.perf_counter() - self.started,
             status=status,
-            wrench_ratio=self.wrench_ratio[:n],
-            force_ratio=self.force_ratio[:n],
-            wrench_ratio_true_alpha=self.ratio_true_alpha[:n],
-            position_error=self.position_error[:n],
-            q=self.q[:n],
+            wrench_ratio=ratio,
+            force_ratio=f_ratio,
+            wrench_ratio_true_alpha=ratio_true_alpha,
+            position_error=position_error,
+            q=q,
         )
 
 
