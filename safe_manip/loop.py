@@ -25,7 +25,7 @@ import pinocchio as pin
 
 from .engine import Engine, make_engine
 from .environment import ElementState, SpringEnvironment
-from .environment.kernels import RowLayout, loop_state, row_layout
+from .environment.kernels import RowLayout, loop_state_into, row_layout
 from .environment.motion import displaced
 from .estimation import StiffnessEstimator
 from .exceptions import InvalidArgumentError
@@ -325,9 +325,10 @@ class ClosedLoop:
                 # Forward kinematics of q (finite: checked once, here, in the kernel).
                 pin.forwardKinematics(model, data, self.q)
                 transform_world = pin.updateFramePlacement(model, data, tool).homogeneous
-                row = loop_state(transform_world, frame, *packed)
                 if packed is not packed_for:
                     layout, packed_for = row_layout(len(packed.layout)), packed
+                row = np.zeros(layout.size)
+                loop_state_into(transform_world, frame, packed.params, packed.layout, row)
                 if row[layout.finite] != 1.0:
                     raise InvalidArgumentError("q", f"must be finite, got {self.q}")
                 states = TickStates(environment, row[layout.transform_task])

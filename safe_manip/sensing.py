@@ -10,6 +10,8 @@ from .config import SensorConfig
 _ZERO6 = np.zeros(6)
 _ZERO6.setflags(write=False)
 
+_NOISE_BLOCK = 256  # ticks of noise drawn at once
+
 
 @njit(cache=True)
 def _filtered(
@@ -22,13 +24,14 @@ def _filtered(
     total: np.ndarray,
     row: int,
     full: bool,
-) -> np.ndarray:
+    reading: np.ndarray,
+) -> None:
     """The sample wrench + bias + noise · normal + spike (6,) into row ``row`` of the ring
     buffer ``window`` (W, 6) and the running sum ``total`` (6,) (the row's old sample leaves
-    the sum when the window is ``full``); returns the window's mean (6,). The same operations
-    in the same order as the numpy steps it replaces, so bit for bit the same reading."""
+    the sum when the window is ``full``); the window's mean into ``reading`` (6,). The same
+    operations in the same order as the numpy steps it replaces, so bit for bit the same
+    reading."""
     count = window.shape[0] if full else row + 1
-    reading = np.empty(6)
     for i in range(6):
         sample = ((wrench[i] + bias[i]) + noise[i] * normal[i]) + spike[i]
         if full:
@@ -36,7 +39,6 @@ def _filtered(
         window[row, i] = sample
         total[i] += sample
         reading[i] = total[i] / count
-    return reading
 
 
 class ForceSensor:
@@ -49,7 +51,8 @@ class ForceSensor:
 
     The filter keeps its window in a ring buffer with a running sum (the oldest sample
     subtracted, the new one added); for a given seed the random draws come in a fixed order
-    (noise, spike, its signs, stale, dropout), so a run's readings are reproducible bit for bit.
+    (noise, spike, its signs, stale, dropout), so a run's readings are reproducible bit for bit
+    (and the same as with one draw per tick when the noise is drawn in blocks).
 
     Args:
         config: noise, bias, filter and fault settings.
@@ -68,11 +71,26 @@ class ForceSensor:
         self._count = 0  # samples in the window
         self._sum = np.zeros(6)
         self._last = np.full(6, np.nan)
+        # With noise the only draw, the normals are drawn a block of ticks at a time: the same
+        # stream in the same order as one draw of 6 per tick.
+        self._noisy = bool(c.force_noise or c.torque_noise)
+        only_noise = not (c.spike_probability or c.stale_probability or c.dropout_probability)
+        self._block = _NOISE_BLOCK if self._noisy and only_noise else 0
+        self._normals = np.zeros((0, 6))
+        self._next_normal = 0
 
     def measure(self, wrench: np.ndarray) -> np.ndarray:
         """Reading (6,) [N, N·m] for the true wrench ``wrench`` (6,)."""
         c = self.config
-        normal = self._rng.standard_normal(6) if c.force_noise or c.torque_noise else _ZERO6
+        normal = _ZERO6
+        if self._block:
+            if self._next_normal == len(self._normals):
+                self._normals = self._rng.standard_normal((self._block, 6))
+                self._next_normal = 0
+            normal = self._normals[self._next_normal]
+            self._next_normal += 1
+        elif self._noisy:
+            normal = self._rng.standard_normal(6)
         spike = _ZERO6
         if c.spike_probability and self._rng.random() < c.spike_probability:
             spike = self._spike * self._rng.choice([-1.0, 1.0], 6)
@@ -83,7 +101,8 @@ class ForceSensor:
         else:  # filling: the window's rows in order, the oldest at 0
             row = self._count
             self._count += 1
-        reading = _filtered(
+        reading = np.empty(6)
+        _filtered(
             wrench if type(wrench) is np.ndarray else np.asarray(wrench, dtype=float),
             self._bias,
             self._noise,
@@ -93,6 +112,7 @@ class ForceSensor:
             self._sum,
             row,
             full,
+            reading,
         )
         if c.stale_probability and self._rng.random() < c.stale_probability:
             return self._last.copy()

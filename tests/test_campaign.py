@@ -15,6 +15,7 @@ from safe_manip.validation.campaign import (
     FAULTS,
     LIMIT_SLACK,
     CampaignFileError,
+    CampaignReport,
     load_report,
     random_trial,
     reachability,
@@ -161,16 +162,27 @@ def test_cli_campaign_prints_the_figures_and_saves_json(tmp_path, capsys):
     assert load_report(out).summary()["trials"] == 2
 
 
+def _without_timing(report: sm.campaign.CampaignReport) -> str:
+    """The report's trials and summary without the wall and CPU times, as canonical JSON
+    (NaN values compare equal as text)."""
+    timing = {"wall_time", "cpu_time"}
+    trials = [{k: v for k, v in t.items() if k not in timing} for t in report.trials]
+    summary = {k: v for k, v in report.summary().items() if k not in timing}
+    return json.dumps({"trials": trials, "summary": summary}, sort_keys=True)
+
+
 def test_campaign_on_a_local_dask_cluster(small_campaign):
+    """A Dask LocalCluster gives the process pool's report, trial for trial (timing apart)."""
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
     ) as cluster:
-        report = run_campaign(2, SMALL_SEED, scheduler=cluster.scheduler_address)
+        report = run_campaign(3, SMALL_SEED, scheduler=cluster.scheduler_address)
     assert report.scheduler == cluster.scheduler_address
-    assert [t["max_wrench_ratio"] for t in report.trials] == [
-        t["max_wrench_ratio"] for t in small_campaign.trials[:2]
-    ]
+    assert report.workers == 0
+    pool = CampaignReport(SMALL_SEED, small_campaign.trials[:3])
+    assert [t["index"] for t in report.trials] == [0, 1, 2]
+    assert _without_timing(report) == _without_timing(pool)
 
 
 @pytest.fixture(scope="module")

@@ -66,7 +66,7 @@ configs = st.builds(
 def test_readings_are_bit_identical_to_the_deque_filter(config, seed):
     new, old = ForceSensor(config, seed=seed), _DequeSensor(config, seed)
     rng = np.random.default_rng(seed)
-    for _ in range(450):  # past two windows of the longest filter
+    for _ in range(600):  # past two windows of the longest filter, two noise blocks
         wrench = rng.normal(size=6) * 10.0
         got, expected = new.measure(wrench), old.measure(wrench)
         assert np.array_equal(got, expected, equal_nan=True)
@@ -76,3 +76,12 @@ def test_moving_average_of_the_last_window_samples():
     sensor = ForceSensor(SensorConfig(filter_window=3))
     readings = [sensor.measure(np.full(6, float(v)))[0] for v in (3, 6, 9, 12)]
     assert readings == [3.0, 4.5, 6.0, 9.0]
+
+
+def test_noise_drawn_in_blocks_is_the_per_tick_stream():
+    """The files' default sensor (noise only, the 200-sample filter) over several blocks."""
+    config = SensorConfig(force_noise=0.05, torque_noise=0.0025, filter_window=200)
+    new, old = ForceSensor(config, seed=3), _DequeSensor(config, 3)
+    for k in range(1100):
+        wrench = np.full(6, 0.01 * k)
+        assert np.array_equal(new.measure(wrench), old.measure(wrench))

@@ -54,6 +54,7 @@ __all__ = [
     "RowLayout",
     "environment_state",
     "loop_state",
+    "loop_state_into",
     "row_layout",
 ]
 
@@ -451,8 +452,22 @@ def loop_state(
         the gripper point; each element's energy [J] and force [N]; 1.0 if the pose was finite
         (if not, nothing else is meaningful).
     """
+    row = np.zeros(75 + 2 * layout.shape[0])
+    loop_state_into(transform_world, frame, params, layout, row)
+    return row
+
+
+@njit(cache=True)
+def loop_state_into(
+    transform_world: np.ndarray,
+    frame: np.ndarray,
+    params: np.ndarray,
+    layout: np.ndarray,
+    row: np.ndarray,
+) -> None:
+    """:func:`loop_state` into ``row``, zeros of :func:`row_layout`'s size on entry (the loop
+    hands a fresh row: returning an array from compiled code costs more than filling one)."""
     n = layout.shape[0]
-    row = np.zeros(75 + 2 * n)
     finite = True
     for i in range(4):
         for j in range(4):
@@ -504,4 +519,3 @@ def loop_state(
                 for j in range(3):
                     row[38 + 6 * (3 * a + i) + 3 * b + j] = out[i, j]
     row[74 + 2 * n] = 1.0 if finite else 0.0
-    return row
