@@ -23,6 +23,7 @@ from typing import Any, Protocol, overload
 import numpy as np
 import pinocchio as pin
 
+from .arm import Arm
 from .engine import Engine, make_engine
 from .environment import ElementState, SpringEnvironment
 from .environment.kernels import RowLayout, loop_state_into, row_layout
@@ -307,6 +308,7 @@ class ClosedLoop:
         dt = self.config.dt
         robot = self.robot
         model, data, tool = robot.model, robot.data, robot.tool_frame_id
+        own_fk = type(robot).fk is not Arm.fk  # an arm with its own kinematics: ask it
         frame = np.ascontiguousarray(self.task_frame.homogeneous)
         packed_for: Any = None  # the packed environment `layout` is for
         layout = row_layout(0)
@@ -323,8 +325,11 @@ class ClosedLoop:
             packed = environment.packed() if self.compiled else None
             if packed is not None:
                 # Forward kinematics of q (finite: checked once, here, in the kernel).
-                pin.forwardKinematics(model, data, self.q)
-                transform_world = pin.updateFramePlacement(model, data, tool).homogeneous
+                if own_fk:
+                    transform_world = robot.fk(self.q).homogeneous
+                else:
+                    pin.forwardKinematics(model, data, self.q)
+                    transform_world = pin.updateFramePlacement(model, data, tool).homogeneous
                 if packed is not packed_for:
                     layout, packed_for = row_layout(len(packed.layout)), packed
                 row = np.zeros(layout.size)

@@ -412,12 +412,14 @@ class _BiasDrift:
     rate: float
     dt: float
 
+    def __post_init__(self) -> None:
+        self._drift = self.rate * np.array([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])  # [N/s, N·m/s]
+
     def before_tick(self, loop: ClosedLoop, k: int) -> None:
         pass
 
     def measure(self, loop: ClosedLoop, k: int, reading: np.ndarray) -> np.ndarray:
-        drift = self.rate * np.array([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])
-        return reading + drift * (k * self.dt)
+        return reading + self._drift * (k * self.dt)
 
 
 @dataclass
