@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from collections import Counter
@@ -45,6 +46,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from .._files import atomic_write
 from ..config import ControllerConfig, DynamicsConfig, SensorConfig
@@ -439,6 +441,18 @@ class _AddElement:
         return reading
 
 
+@njit(cache=True)
+def _all_finite(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether every entry of ``a`` and ``b`` is finite (one compiled call a tick)."""
+    for x in a:
+        if not math.isfinite(x):
+            return False
+    for x in b:  # noqa: SIM110 - a generator in all() does not compile in numba
+        if not math.isfinite(x):
+            return False
+    return True
+
+
 class SafetyChecker:
     """Observer of a :class:`~safe_manip.loop.ClosedLoop` that grades every tick against the
     *true* wrench in the limit's fixed metric (module docstring) and collects the outcome.
@@ -493,7 +507,7 @@ class SafetyChecker:
         self.rows.append(record.row)
         self.layouts.append(record.layout)
         self.alpha[k] = result.alpha
-        if not (np.isfinite(result.qdot).all() and np.isfinite(result.twist).all()):
+        if not _all_finite(result.qdot, result.twist):
             self._stopped_by = "non_finite_command"
             return True
         return False
