@@ -5,13 +5,15 @@ The closed loop evaluates the environment once per tick. Through the readable el
 element, each carried to the gripper point by Pinocchio's screw shift) that is ~50 Python
 calls on 3-vectors and 6 × 6 matrices per element; here the shipped element kinds — line
 springs, bushings, membranes, and any of them limited to a half-space or a box — are packed
-into arrays once (:func:`pack`) and evaluated by one compiled call that returns the summed
+into arrays once (:func:`~safe_manip.environment.spring_environment.pack`, cached by
+:meth:`SpringEnvironment.packed`) and evaluated by one compiled call that returns the summed
 wrench and stiffness, each element's energy and force magnitude:
 
 - :func:`environment_state` — at an object pose in the task frame (what
-  :meth:`SpringEnvironment.wrench_and_stiffness` and friends use);
-- :func:`loop_state` — at a gripper pose in world: the pose in the task frame, then the
-  environment there, the wrench and stiffness turned into world axes (the loop's tick).
+  :meth:`SpringEnvironment.evaluate`, ``wrench_and_stiffness`` and friends use);
+- :func:`loop_state_into` (:func:`loop_state` returns the row) — at a gripper pose in world:
+  the pose in the task frame, then the environment there, the wrench and stiffness turned into
+  world axes, all in one row of numbers (the loop's tick).
 
 Same formulas as the elements (:mod:`safe_manip.environment.elements`), which stay the
 reference and the only path for user-defined elements; ``tests/test_environment_kernels.py``
