@@ -43,7 +43,13 @@ from numba import njit
 
 from . import kernels
 from .arm import JOINT_ROW_MARGIN
-from .estimation import EXCITATION_RATE, GATE, NOISE_FACTOR, RecursiveLeastSquares
+from .estimation import (
+    EXCITATION_RATE,
+    GATE,
+    NOISE_FACTOR,
+    WARMUP_RETURN_RATE,
+    RecursiveLeastSquares,
+)
 from .exploration import MultiSine
 from .manipulator import (
     ALPHA_RATE,
@@ -152,8 +158,9 @@ _MA_RINGS = (R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R
     C_MAX_DAMPING,
     C_RECOVERY_TOL,
     C_DAQP,
-) = range(39)
-N_PARAMS = 39
+    C_WARM_DELAY,
+) = range(40)
+N_PARAMS = 40
 
 # What advance() found.
 ADVANCE_OK, ADVANCE_READABLE, ADVANCE_GOAL = 0, 1, 2
@@ -291,8 +298,8 @@ def _pose(poses: np.ndarray, row: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
-def _same_pose(poses: np.ndarray, a: int, b: int) -> bool:  # noqa: SIM110 - numba: no all(gen)
-    for i in range(12):
+def _same_pose(poses: np.ndarray, a: int, b: int) -> bool:
+    for i in range(12):  # noqa: SIM110 - numba compiles no all() of a generator
         if poses[a, i] != poses[b, i]:
             return False
     return True
@@ -938,6 +945,106 @@ T_NORMAL, T_EXPLORING, T_LIMIT, T_RECOVERING, T_SOLVER_FAILURE, T_NON_FINITE = r
 
 
 @njit(cache=True)
+def _budget_scale(twist: np.ndarray, budget: float, c: np.ndarray) -> float:
+    """WrenchBound.scale: the largest t in [0, 1] with ‖D (t ξ)‖ dt within the budget."""
+    length = _motion_norm(twist, c[C_LENGTH]) * c[C_DT]
+    if budget <= 0.0:
+        return 0.0 if length > 0.0 else 1.0
+    share = budget * c[C_SHARE]
+    return 1.0 if length <= share else share / length
+
+
+@njit(cache=True)
+def _command(
+    q: np.ndarray,
+    J: np.ndarray,
+    inverse: np.ndarray,
+    twist: np.ndarray,
+    budget: float,
+    arm: np.ndarray,
+    c: np.ndarray,
+    qdot: np.ndarray,
+) -> tuple[np.ndarray, float]:
+    """SafeManipulator._command: q̇ (written) for ``twist`` (Arm.twist_to_qdot with the damped
+    ``inverse`` of S J), then both scaled into the budget on the twist the joints achieve.
+    Returns (the achieved twist, the budget's scale)."""
+    n = q.shape[0]
+    scaled = arm[3, :6] * twist
+    magnitude = np.max(np.abs(scaled))
+    qdot[:] = 0.0
+    if magnitude > 0.0:
+        direction = _matvec(inverse, scaled / magnitude)
+        room = kernels.joint_room(
+            q, direction, magnitude, c[C_DT], np.zeros(n), arm[0], arm[1], arm[2], 1e-12
+        )
+        qdot[:] = room * direction
+    achieved = _matvec(J, qdot)
+    budget_scale = _budget_scale(achieved, budget, c)
+    if budget_scale < 1.0:
+        qdot *= budget_scale
+        achieved = budget_scale * achieved
+    return achieved, budget_scale
+
+
+@njit(cache=True)
+def warm_up(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    reading: np.ndarray,
+    budget: float,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    c: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    qdot: np.ndarray,
+) -> float:
+    """After :func:`measure`, while the estimate is not ready: the warm-up's motion
+    (RecursiveLeastSquares.probe_twist after its update: WarmupPolicy.twist, excite in place
+    scaled by the margin to the limit *now*, with a return towards the start pose), scaled into
+    the budget and commanded (SafeManipulator._move).
+
+    Writes q̇ and ``out[0]`` (the achieved twist); returns the task error with the last α̂.
+    """
+    length = c[C_LENGTH]
+    peak = _wrench_norm(reading, length)
+    lag = int(c[C_RLS_LAG])
+    if c[C_WARM_DELAY] > 0.0 and meta[R_RLS_READINGS, 1] > lag:
+        earlier = _at(rings[R_RLS_READINGS], meta, R_RLS_READINGS, 0)
+        ahead = reading + (reading - earlier) * (c[C_WARM_DELAY] / lag)
+        peak = max(peak, _wrench_norm(ahead, length))
+    gap = c[C_W_LIM] - peak
+    twist = _excitation(gap, False, False, F, ints, vecs, mats, c)
+    lost = 1.0 - min(1.0, max(0.0, gap / (0.2 * c[C_W_MAX])))
+    twist = twist - (lost * WARMUP_RETURN_RATE) * vecs[V_POSE_NOW]
+    twist = twist * _budget_scale(twist, budget, c)
+    row_scale = arm[3, :6]
+    J_s = np.empty_like(J)
+    for i in range(6):
+        J_s[i] = row_scale[i] * J[i]
+    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
+    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
+    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
+        moved = _motion_norm(achieved, length) * c[C_DT]
+        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+    out[0] = achieved
+    R_g, p_g = _pose(poses, P_GOAL)
+    error = _small_motion(R_g, p_g, np.ascontiguousarray(R), p)
+    task = 0.0
+    for i in range(6):
+        weight = 1.0 if i < 3 else F[F_ALPHA]
+        task += (weight * error[i]) ** 2
+    return math.sqrt(task)
+
+
+@njit(cache=True)
 def finish(
     raw: bool,
     x: np.ndarray,
@@ -1021,26 +1128,8 @@ def finish(
 
     # Twist → q̇ (Arm.twist_to_qdot), then scaled into the budget on what the joints achieve.
     dt = c[C_DT]
-    row_scale = arm[3, :6]
-    scaled = row_scale * twist
-    magnitude = np.max(np.abs(scaled))
-    qdot[:] = 0.0
-    if magnitude > 0.0:
-        direction = _matvec(inverse, scaled / magnitude)
-        room = kernels.joint_room(
-            q, direction, magnitude, dt, np.zeros(n), arm[0], arm[1], arm[2], 1e-12
-        )
-        qdot[:] = room * direction
-    achieved = _matvec(J, qdot)
-    length = _motion_norm(achieved, c[C_LENGTH]) * dt
-    if budget <= 0.0:
-        budget_scale = 0.0 if length > 0.0 else 1.0
-    else:
-        share = budget * c[C_SHARE]
-        budget_scale = 1.0 if length <= share else share / length
+    achieved, budget_scale = _command(q, J, inverse, twist, budget, arm, c, qdot)
     if budget_scale < 1.0:
-        qdot *= budget_scale
-        achieved = budget_scale * achieved
         notes[N_BUDGET_SCALE] = budget_scale
     # The joints may not realise ξ exactly (damping, joint limits): re-check.
     plan_scale = 1.0
@@ -1369,6 +1458,7 @@ def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
         C_MAX_DAMPING: robot.max_damping,
         C_RECOVERY_TOL: RECOVERY_TOL,
         C_DAQP: daqp,
+        C_WARM_DELAY: est.warmup.delay,
     }
     params = np.zeros(N_PARAMS)
     for slot, value in values.items():
@@ -1458,7 +1548,6 @@ class FusedTick:
         check = m.lag_check
         return bool(
             (check is None or (check.done and not check.failed))
-            and est.ready
             and not m._retracing
             and m.monitor.failed is None
             and m._last_wrench is not None
@@ -1530,7 +1619,8 @@ class FusedTick:
         R, p = placement.rotation, placement.translation
         s = self.state
         out, flags, c = self._out, self._flags, self.constants
-        if not self._layers:
+        warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
+        if warm and not self._layers:
             answer = advance(
                 q,
                 R,
@@ -1558,7 +1648,11 @@ class FusedTick:
             self._publish(K)
         else:  # K̂ as the wrappers show it, before and after the update (as the readable tick)
             estimator = self.manip.estimator
-            K_lag = np.ascontiguousarray(estimator.stiffness, dtype=float)
+            K_lag = (
+                np.ascontiguousarray(estimator.stiffness, dtype=float)
+                if self._layers
+                else s.mats[M_K].copy()
+            )
             code, budget = measure(
                 q,
                 R,
@@ -1584,6 +1678,8 @@ class FusedTick:
             for layer in self._layers:
                 layer.updates += 1
             K = np.array(estimator.stiffness, dtype=float)
+            if s.ints[I_UPDATES] < c[C_WARMUP]:  # still warming up: excite in place
+                return self._warm_up(q, R, p, J, wrench, budget, K, flags)
             answer = plan(
                 q,
                 R,
@@ -1727,6 +1823,54 @@ class FusedTick:
             task_error,
             slack,
             message,
+        )
+
+    def _warm_up(
+        self,
+        q: np.ndarray,
+        R: np.ndarray,
+        p: np.ndarray,
+        J: np.ndarray,
+        wrench: np.ndarray,
+        budget: float,
+        K: np.ndarray,
+        flags: np.ndarray,
+    ) -> StepResult:
+        """A warm-up tick after :func:`measure` (:func:`warm_up`): the probing status."""
+        m, s, c = self.manip, self.state, self.constants
+        if flags[G_TRAIL]:
+            m.trail._trail.append(pin.SE3(R.copy(), p.copy()))
+        qdot = np.zeros(self._n)
+        task_error = warm_up(
+            q,
+            R,
+            p,
+            J,
+            wrench,
+            budget,
+            s.F,
+            s.ints,
+            s.vecs,
+            s.mats,
+            s.poses,
+            s.rings,
+            s.meta,
+            c,
+            self._arm_rows,
+            self._out,
+            qdot,
+        )
+        w_max = c[C_W_MAX]
+        return _FusedResult(
+            qdot,
+            self._out[0].copy(),
+            Status.PROBING,
+            wrench.copy(),
+            K,
+            alpha=m.alpha,
+            wrench_ratio=s.F[F_READING_NORM] / w_max,
+            wrench_bound=s.F[F_VALUE] / w_max,
+            task_error=task_error,
         )
 
     def _commit_still(self) -> None:
