@@ -17,11 +17,15 @@ Protocol:
    (``gc.freeze(); gc.disable()``). The JIT kernels are compiled (and the workspaces set up)
    before timing; the first call's cost — a fresh process building a controller and taking its
    first tick, JIT caches on disk warm or cold — is measured separately in subprocesses.
+   The safe-manip configurations: the fused tick (:mod:`safe_manip.fused`) on the DAQP and the
+   OSQP fast paths, the readable tick with the compiled QP (the fused tick off) and the readable
+   parts (``planning.compiled = False``), both with DAQP.
 3. Peers, timed in the same blocks on the same recorded joint angles: pink's ``solve_ik`` on the
    same Pinocchio PUMA 560 (a frame task to the goal, configuration and velocity limits; no
    wrench limit, no estimator) with DAQP and with OSQP; and two floors: the Pinocchio kinematics
    the tick cannot avoid (``Arm.fk_and_jacobian``) and DAQP's C solve of the tick's own arrays.
 4. The machine's load average is recorded before and after.
+5. A separate pass times the fused tick's stages inside ``step()`` (:func:`stage_breakdown`).
 
 Prints a markdown table and writes a JSON file (machine, versions, commit, every number).
 """

@@ -1,4 +1,4 @@
-"""The default controller's tick, fused: its state in arrays, the tick in two compiled calls.
+"""The default controller's tick, fused: its state in arrays, the tick in a few compiled calls.
 
 :meth:`SafeManipulator.step <safe_manip.SafeManipulator.step>` is written as readable stages
 over readable parts — the safety layer's bound and monitor (:mod:`~safe_manip.safety`), the lag
@@ -8,27 +8,37 @@ excitation, the QP's parts and the arm's damped least squares. In Python each ti
 configuration this module runs the same arithmetic as
 
 1. one Pinocchio call (the tool's pose and Jacobian);
-2. :func:`advance` — the measurement checks, the wrench bound, the assumption monitor, the
-   energy, the lag compensation, the RLS update and its change detector, α̂, the excitation, the
-   QP's matrices (:func:`~safe_manip.kernels.assemble`) and, for DAQP, its scaled rows;
+2. :func:`advance` = :func:`measure` (the measurement checks, the wrench bound, the assumption
+   monitor, the energy, the lag compensation, the guard's motion budget, the RLS update and its
+   change detector) then :func:`plan` (α̂, Algorithm 2's decimation, the excitation, the goal
+   test, the QP's matrices — :func:`~safe_manip.kernels.assemble` — and, for DAQP, its scaled
+   rows), handing back one flat array;
 3. the solver (DAQP called directly; any other tick solver through the tick's ``TickQP``, so
    that wrappers that inject faults still see the tick they expect);
 4. :func:`finish` — the answer's checks, twist → q̇, the budget and the limit re-checked, the
    status.
 
+While the estimate warms up (excitation in place) the tick is :func:`measure` then
+:func:`warm_up`. An estimator wrapped by pass-through wrappers (the campaign's wrong estimates)
+runs :func:`measure` and :func:`plan` apart, so that the wrapper's K̂ is read before and after
+the update, where the readable tick reads it.
+
 **One state, two paths.** The readable parts stay the reference, and the path for everything
 else: a tick that leaves the steady state (a bad or spiking measurement, a contradicted
-assumption, a bound that asks for the way out) is detected by :func:`advance` *before it changes
-anything*, the arrays are written back into the readable parts (:meth:`FusedTick.store`) and
-the readable tick runs; the fused path takes over again (:meth:`FusedTick.load`) once the
-controller is back in its steady state (lag check done, estimate ready, not retracing).
-``tests/test_fused.py`` runs both over recorded episodes of every shipped problem and checks
-that they command the same q̇.
+assumption, a bound that asks for the way out) is detected by :func:`measure` *before it
+changes anything*, the arrays are written back into the readable parts (:meth:`FusedTick.store`)
+and the readable tick runs; the fused path takes over again (:meth:`FusedTick.load`) once the
+controller is back in its steady state (the start-up lag check done, not retracing). Meanwhile
+the readable parts' public state — the energy, the bound, α̂, K̂, the estimator's counters and
+uncertainty — is kept current. ``tests/test_fused.py`` runs both paths over recorded runs of
+every shipped problem and checks that they command the same q̇ with the same status.
 
 **What is fused.** The QP planner with its default parts (``planning.compiled``), the RLS
-estimator (any projection is not: ``"none"`` only) with the multisine excitation or none, an arm
-without null-space posture motion (six joints, or a zero posture gain). Anything else — another
-planner, estimator or excitation, extra QP parts, ``compiled = False`` — runs the readable path.
+estimator (projection ``"none"``), possibly inside pass-through wrappers, with the multisine
+excitation or none, an arm without null-space posture motion (six joints, or a zero posture
+gain). Anything else — another planner, estimator or excitation, extra QP parts,
+``compiled = False``, a planner or estimator replaced after construction — runs the readable
+tick.
 """
 
 from __future__ import annotations
@@ -1675,8 +1685,9 @@ class FusedTick:
                 self.store()
                 return None
             self._publish(s.mats[M_K].copy())
-            for layer in self._layers:
-                layer.updates += 1
+            if warm:  # the readable tick calls the wrappers' update() only once it is ready
+                for layer in self._layers:
+                    layer.updates += 1
             K = np.array(estimator.stiffness, dtype=float)
             if s.ints[I_UPDATES] < c[C_WARMUP]:  # still warming up: excite in place
                 return self._warm_up(q, R, p, J, wrench, budget, K, flags)
