@@ -176,6 +176,7 @@ def _campaign(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         progress=progress,
         engine=args.engine,
+        solver=args.solver,
         faults=FAULTS if args.engine == "quasi_static" else FAULTS + DYNAMIC_FAULTS,
     )
     print(report.format())
@@ -261,6 +262,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="quasi_static",
         help=_ENGINE_HELP + "; with mujoco the trials also draw the dynamic faults "
         "(command latency, gripper inertia, moving anchor)",
+    )
+    camp.add_argument(
+        "--solver",
+        default=None,
+        help="the tick's QP backend in every trial (planning.solver, e.g. daqp; default: the "
+        "trials' own, osqp)",
     )
     camp.set_defaults(func=_campaign)
     viewer = sub.add_parser(

@@ -33,6 +33,15 @@ def small_campaign() -> sm.campaign.CampaignReport:
     return run_campaign(SMALL_TRIALS, SMALL_SEED, workers=2)
 
 
+def test_a_campaign_on_another_solver_runs_every_trial_on_it(small_campaign):
+    report = run_campaign(2, SMALL_SEED, workers=1, solver="daqp")
+    assert [t["solver"] for t in report.trials] == ["daqp", "daqp"]
+    assert report.summary()["violations"] == 0
+    assert "solver" not in small_campaign.trials[0]  # the default is not recorded
+    with pytest.raises(sm.InvalidArgumentError, match="solver"):
+        run_campaign(1, SMALL_SEED, solver="no_such_solver")
+
+
 def test_trials_are_reproducible_and_independent_of_the_campaign_size():
     a, b = random_trial(3, 5), random_trial(3, 5)
     assert np.array_equal(a.problem.q0, b.problem.q0)
@@ -172,10 +181,11 @@ def _without_timing(report: sm.campaign.CampaignReport) -> str:
 
 
 def test_campaign_on_a_local_dask_cluster(small_campaign):
-    """A Dask LocalCluster gives the process pool's report, trial for trial (timing apart)."""
+    """A Dask LocalCluster — a scheduler and two worker processes, started here — gives the
+    process pool's report, trial for trial (timing apart)."""
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
-        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
         report = run_campaign(3, SMALL_SEED, scheduler=cluster.scheduler_address)
     assert report.scheduler == cluster.scheduler_address

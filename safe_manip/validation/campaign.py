@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+import qpsolvers
 from numba import njit
 
 from .._files import atomic_write
@@ -1116,12 +1117,17 @@ def random_trial(seed: int, index: int, faults: Sequence[str] = FAULTS) -> Trial
 
 
 def run_trial(
-    seed: int, index: int, faults: Sequence[str] = FAULTS, engine: str = "quasi_static"
+    seed: int,
+    index: int,
+    faults: Sequence[str] = FAULTS,
+    engine: str = "quasi_static",
+    solver: str | None = None,
 ) -> dict[str, Any]:
     """Generate and run trial ``index`` of campaign ``seed``; its JSON-able record.
 
-    ``engine`` is the physics between ticks (:mod:`safe_manip.engine`); it is recorded only
-    when it is not the default.
+    ``engine`` is the physics between ticks (:mod:`safe_manip.engine`), ``solver`` the tick's QP
+    backend (``planning.solver``; ``None``: the trial's own, OSQP); each is recorded only when
+    it is not the default.
 
     Never raises: a failure of the generator or of the controller is recorded (``exception``)
     and counted as a violation.
@@ -1141,6 +1147,10 @@ def run_trial(
         )
         return record
     problem = trial.problem
+    if solver is not None:
+        planning = {"solver": solver}
+        problem = problem.replace(controller=problem.controller.replace(planning=planning))
+        record["solver"] = solver
     outcome = closed_loop(
         problem, seed=index, estimator=trial.estimator(), faults=trial.plan, engine=engine
     )
@@ -1354,7 +1364,12 @@ def load_report(path: str | os.PathLike[str]) -> CampaignReport:
 
 
 def _run_dask(
-    scheduler: Any, seed: int, indices: Sequence[int], faults: Sequence[str], engine: str
+    scheduler: Any,
+    seed: int,
+    indices: Sequence[int],
+    faults: Sequence[str],
+    engine: str,
+    solver: str | None,
 ) -> Iterable[dict[str, Any]]:
     try:
         from distributed import Client, as_completed
@@ -1370,6 +1385,7 @@ def _run_dask(
             list(indices),
             [tuple(faults)] * len(indices),
             [engine] * len(indices),
+            [solver] * len(indices),
             pure=False,
         )
         for future in as_completed(futures):
@@ -1389,6 +1405,7 @@ def run_campaign(
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
     first: int = 0,
     engine: str = "quasi_static",
+    solver: str | None = None,
 ) -> CampaignReport:
     """Run ``trials`` random trials in parallel and gather their records.
 
@@ -1403,12 +1420,24 @@ def run_campaign(
         first: index of the first trial, >= 0: the campaign runs trials ``first`` to
             ``first + trials − 1`` (a slice of a larger campaign, trial for trial).
         engine: the physics between ticks (:mod:`safe_manip.engine`), e.g. ``"mujoco"``.
+        solver: the tick's QP backend for every trial (``planning.solver``, e.g. ``"daqp"``);
+            ``None`` keeps the trials' own (OSQP).
 
     Returns:
         The :class:`CampaignReport`.
+
+    Raises:
+        InvalidArgumentError: for a bad ``trials``, ``workers`` or ``first``, or a ``solver``
+            that is not an installed qpsolvers backend.
     """
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise InvalidArgumentError("trials", f"must be an integer >= 1, got {trials!r}")
+    if solver is not None and solver not in qpsolvers.available_solvers:
+        raise InvalidArgumentError(
+            "solver",
+            f"{solver!r} is not an installed qpsolvers backend: "
+            f"{sorted(qpsolvers.available_solvers)}",
+        )
     if workers is not None and (
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
@@ -1422,10 +1451,12 @@ def run_campaign(
     records: list[dict[str, Any]] = []
     n_workers = 0
     if scheduler is not None:
-        stream: Iterable[dict[str, Any]] = _run_dask(scheduler, seed, indices, faults, engine)
+        stream: Iterable[dict[str, Any]] = _run_dask(
+            scheduler, seed, indices, faults, engine, solver
+        )
     else:
         n_workers = min(workers or os.cpu_count() or 1, trials)
-        stream = _run_local(n_workers, seed, indices, faults, engine)
+        stream = _run_local(n_workers, seed, indices, faults, engine, solver)
     for record in stream:
         records.append(record)
         if progress is not None:
@@ -1436,14 +1467,19 @@ def run_campaign(
 
 
 def _run_local(
-    n_workers: int, seed: int, indices: Sequence[int], faults: Sequence[str], engine: str
+    n_workers: int,
+    seed: int,
+    indices: Sequence[int],
+    faults: Sequence[str],
+    engine: str,
+    solver: str | None,
 ) -> Iterable[dict[str, Any]]:
     if n_workers == 1:
         for i in indices:
-            yield run_trial(seed, i, faults, engine)
+            yield run_trial(seed, i, faults, engine, solver)
         return
     with ProcessPoolExecutor(max_workers=n_workers) as pool:
-        futures = [pool.submit(run_trial, seed, i, tuple(faults), engine) for i in indices]
+        futures = [pool.submit(run_trial, seed, i, tuple(faults), engine, solver) for i in indices]
         from concurrent.futures import as_completed
 
         for future in as_completed(futures):
