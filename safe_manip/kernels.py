@@ -15,7 +15,13 @@ compiled call:
   slack standing still needs, the largest feasible scale :meth:`TickQP.safe_scale`);
 - :func:`damped_inverse`, :func:`joint_room` — the arm's damped least squares and its uniform
   scaling into the joint limits (:meth:`~safe_manip.arm.Arm.twist_to_qdot`);
-- :func:`psd_part`, :func:`rls_update` — K̂'s PSD part and the RLS filter's step.
+- :func:`psd_part`, :func:`rls_update` — K̂'s PSD part and the RLS filter's step;
+- :func:`positive_definite` — a Cholesky test, which spares the SVD (σ_min ≥ ε) and the
+  eigendecomposition (K_s of a positive-definite symmetric part) on most ticks.
+
+Products and solves of these 6 × 6 and 7 × 7 arrays are written out where a BLAS or LAPACK call
+would cost ~1 µs of overhead (not in :func:`rls_update`, whose ill-conditioned recursion is
+tested equal to numpy's own products).
 
 The readable parts (:mod:`safe_manip.planning.parts`) stay the reference, and the only path
 for user-defined parts (``PlanningConfig.compiled = False`` selects them for the default parts
@@ -88,22 +94,33 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def _spd_solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """H⁻¹ b for a symmetric positive-definite H (Cholesky; LAPACK's solve when it is not)."""
-    n = H.shape[0]
+def _cholesky(M: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(L, True) with L Lᵀ = M for a symmetric positive-definite M; (·, False) when it is not
+    (a pivot <= 0 or NaN). Written out: ~0.2 µs at n = 7."""
+    n = M.shape[0]
     L = np.zeros((n, n))
     for j in range(n):
-        d = H[j, j]
+        d = M[j, j]
         for k in range(j):
             d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return np.linalg.solve(H, b)
+        if not d > 0.0:  # also False for NaN
+            return L, False
         L[j, j] = np.sqrt(d)
         for i in range(j + 1, n):
-            e = H[i, j]
+            e = M[i, j]
             for k in range(j):
                 e -= L[i, k] * L[j, k]
             L[i, j] = e / L[j, j]
+    return L, True
+
+
+@njit(cache=True)
+def _spd_solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """H⁻¹ b for a symmetric positive-definite H (Cholesky; LAPACK's solve when it is not)."""
+    L, ok = _cholesky(H)
+    if not ok:
+        return np.linalg.solve(H, b)
+    n = H.shape[0]
     y = np.empty(n)
     for i in range(n):
         acc = b[i]
@@ -322,23 +339,9 @@ def verify(
 
 @njit(cache=True)
 def positive_definite(M: np.ndarray) -> bool:
-    """Whether the symmetric matrix M (n, n) is positive definite: a Cholesky factorisation,
-    written out (~0.2 µs at n = 6 where an eigen- or singular-value decomposition costs ~5 µs)."""
-    n = M.shape[0]
-    L = np.zeros((n, n))
-    for j in range(n):
-        d = M[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:  # also False for NaN
-            return False
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            e = M[i, j]
-            for k in range(j):
-                e -= L[i, k] * L[j, k]
-            L[i, j] = e / L[j, j]
-    return True
+    """Whether the symmetric matrix M (n, n) is positive definite: a Cholesky factorisation
+    (~0.2 µs at n = 6, where an eigen- or singular-value decomposition costs ~5 µs)."""
+    return _cholesky(M)[1]
 
 
 @njit(cache=True)
