@@ -90,20 +90,16 @@ class TickRecord:
     """What one tick of the loop saw and did (handed to every observer).
 
     The environment's numbers of the tick are one array, ``row`` (laid out as
-    :func:`~safe_manip.environment.kernels.row_layout` says, ``layout``); the attributes below
-    that name its parts are views into it.
+    :func:`~safe_manip.environment.kernels.row_layout` says, ``layout``); the properties that
+    name its parts — :attr:`transform_world`, :attr:`transform_task`, :attr:`wrench_true`,
+    :attr:`stiffness_true`, :attr:`element_energy`, :attr:`element_force` — are views into it,
+    and :attr:`pose_world`, :attr:`pose_task` the poses as ``pinocchio.SE3`` (built on first
+    use).
 
     Attributes:
         k: tick index; t: its time k·dt [s].
         q: joint angles the controller measured (n,) [rad].
         row, layout: the tick's environment numbers and their layout.
-        transform_world: gripper pose in world, homogeneous (4, 4) [m].
-        transform_task: gripper (object) pose in the task frame (4, 4) [m].
-        pose_world, pose_task: the same as ``pinocchio.SE3`` (built on first use).
-        wrench_true: true wrench on the gripper (6,), world axes [N, N·m].
-        stiffness_true: true K (6, 6), world axes.
-        element_energy: each element's stored energy (n_el,) [J].
-        element_force: each element's force magnitude (n_el,) [N].
         environment: the environment at this tick.
         states: the elements' states at the pose (:class:`TickStates`, evaluated on first use).
         measured: the reading handed to ``step`` (6,).
