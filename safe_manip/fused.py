@@ -183,28 +183,30 @@ G_CLASSIFY, G_TRAIL, G_EXPLORING, G_STALE = range(4)
 
 @njit(cache=True)
 def log3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector φ (3,) with exp(φ) = R: ``pinocchio.log3`` (equal to ~1e-13 relative;
-    the axis from R's symmetric part within 1e-2 rad of π, where the skew part vanishes)."""
+    """Rotation vector φ (3,) with exp(φ) = R: ``pinocchio.log3`` (θ = atan2(sin θ, cos θ); the
+    axis from R's symmetric part within 1e-2 rad of π, where the skew part vanishes)."""
     a0 = R[2, 1] - R[1, 2]
     a1 = R[0, 2] - R[2, 0]
     a2 = R[1, 0] - R[0, 1]
     c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    theta = 0.0 if c >= 1.0 else (math.pi if c <= -1.0 else math.acos(c))
+    s = 0.5 * math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)  # sin θ
+    theta = math.atan2(s, c)  # accurate at 0 and at π, where acos(c) is not
     out = np.empty(3)
     if theta < math.pi - 1e-2:
-        # θ/sin θ is flat at 0, so the acos's loss of precision for small θ does not matter.
-        f = 0.5 * (1.0 + theta * theta / 6.0) if theta < 1e-4 else 0.5 * theta / math.sin(theta)
+        f = 0.5 * (1.0 + theta * theta / 6.0) if theta < 1e-4 else 0.5 * theta / s
         out[0], out[1], out[2] = f * a0, f * a1, f * a2
         return out
-    for i in range(3):  # near π: |axis_i| from the diagonal, signs from the off-diagonals
-        out[i] = math.sqrt(max((R[i, i] - c) / (1.0 - c), 0.0))
+    # Near π the skew part vanishes: the axis a from B = (R + Rᵀ)/2 − c I = (1 − c) a aᵀ, by
+    # its column k with the largest diagonal entry (B[:, k] = (1 − c) a_k a, no square root of
+    # the small components), its sign from what is left of the skew part.
     k = 0
     for i in range(3):
-        if out[i] > out[k]:
+        if R[i, i] > R[k, k]:
             k = i
+    a_k = math.sqrt(max((R[k, k] - c) / (1.0 - c), 0.0))
     for i in range(3):
-        if i != k and R[i, k] + R[k, i] < 0.0:
-            out[i] = -out[i]
+        b_ik = 0.5 * (R[i, k] + R[k, i]) - (c if i == k else 0.0)
+        out[i] = b_ik / ((1.0 - c) * a_k)
     if out[0] * a0 + out[1] * a1 + out[2] * a2 < 0.0:
         out = -out
     return out * (theta / math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2))

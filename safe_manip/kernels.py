@@ -401,7 +401,7 @@ def damped_inverse(J_s: np.ndarray, threshold: float, max_damping: float) -> np.
         lam2 = 0.0
     else:
         lam2 = (1.0 - (sigma_min / threshold) ** 2) * max_damping**2
-    return J_s.T @ _inverse(gram + lam2 * np.eye(6))
+    return np.ascontiguousarray(J_s.T) @ _inverse(gram + lam2 * np.eye(6))
 
 
 @njit(cache=True)
