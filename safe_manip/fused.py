@@ -52,7 +52,6 @@ import pinocchio as pin
 from numba import njit
 
 from . import kernels
-from .arm import JOINT_ROW_MARGIN
 from .estimation import (
     EXCITATION_RATE,
     GATE,
@@ -73,7 +72,7 @@ from .manipulator import (
 )
 from .planning.parts import Rows
 from .planning.planner import QPPlanner
-from .planning.qp import DEFAULT_ALPHA, N_TWIST, N_VARS, TickQP
+from .planning.qp import DEFAULT_ALPHA, N_TWIST, N_VARS, TickQP, assemble_params
 from .planning.solvers import (
     FEASIBILITY_TOL,
     DaqpWorkspace,
@@ -1264,13 +1263,14 @@ class FusedState:
         self.meta = np.zeros((N_RINGS, 2), dtype=np.int64)
         self.sums = np.zeros((len(_MA_RINGS), 6))
 
-    # The readable parts' private state is read and written here, and only here: the two
-    # descriptions of one state, kept next to each other (tests/test_fused.py checks the round
-    # trip on every shipped problem).
-
-    def load(self, manip: SafeManipulator) -> None:
-        """Copy the readable parts' state into the arrays."""
-        F, ints, vecs, mats, poses, rings, meta = (
+    @property
+    def arrays(
+        self,
+    ) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Rings, np.ndarray, np.ndarray
+    ]:
+        """(F, ints, vecs, mats, poses, rings, meta, sums), as :func:`measure` takes them."""
+        return (
             self.F,
             self.ints,
             self.vecs,
@@ -1278,7 +1278,16 @@ class FusedState:
             self.poses,
             self.rings,
             self.meta,
+            self.sums,
         )
+
+    # The readable parts' private state is read and written here, and only here: the two
+    # descriptions of one state, kept next to each other (tests/test_fused.py checks the round
+    # trip on every shipped problem).
+
+    def load(self, manip: SafeManipulator) -> None:
+        """Copy the readable parts' state into the arrays."""
+        F, ints, vecs, mats, poses, rings, meta, _ = self.arrays
         bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
         est = _unwrap(manip.estimator)[1]
         assert isinstance(est, RecursiveLeastSquares)
@@ -1349,15 +1358,7 @@ class FusedState:
 
     def store(self, manip: SafeManipulator) -> None:
         """Copy the arrays back into the readable parts."""
-        F, ints, vecs, mats, poses, rings, meta = (
-            self.F,
-            self.ints,
-            self.vecs,
-            self.mats,
-            self.poses,
-            self.rings,
-            self.meta,
-        )
+        F, ints, vecs, mats, poses, rings, meta, _ = self.arrays
         bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
         est = _unwrap(manip.estimator)[1]
         assert isinstance(est, RecursiveLeastSquares)
@@ -1507,29 +1508,11 @@ class FusedTick:
         self._arm[1, : self._n] = robot.q_upper
         self._arm[2, : self._n] = robot.v_max
         self._arm[3, :6] = robot._row_scale
-        self._arm_rows = np.ascontiguousarray(self._arm[:, : self._n]) if self._n < 6 else self._arm
+        self._arm_rows = self._arm  # (supports() asks for n >= 6)
         c = manip.config
-        p = c.planning
-        gamma = 1.0 if p.barrier_gamma is None else p.barrier_gamma
-        self._gamma = gamma
-        self._qp = np.array(
-            [
-                c.dt,
-                p.max_linear_speed,
-                p.max_angular_speed,
-                1.0,
-                p.kappa,
-                p.regularization,
-                p.task_gain,
-                p.slack_weight,
-                (1.0 - p.safety_margin) * c.safety.w_max,
-                c.safety.limit_length,
-                c.safety.w_max,
-                gamma,
-                p.wrench_trust_region,
-                JOINT_ROW_MARGIN,
-            ]
-        )
+        # assemble()'s settings; plan() sets the speed scale and, for the paper's metric, L = α̂
+        self._qp = assemble_params(c, 1.0, c.safety.limit_length)
+        self._gamma = float(self._qp[11])  # the barrier rate γ
         self._out = np.zeros((5, 6))
         self._out[4] = manip._speed
         self._flags = np.zeros(4, dtype=np.int64)
@@ -1633,26 +1616,7 @@ class FusedTick:
         out, flags, c = self._out, self._flags, self.constants
         warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
         if warm and not self._layers:
-            answer = advance(
-                q,
-                R,
-                p,
-                J,
-                wrench,
-                s.F,
-                s.ints,
-                s.vecs,
-                s.mats,
-                s.poses,
-                s.rings,
-                s.meta,
-                s.sums,
-                c,
-                self._qp,
-                self._arm_rows,
-                out,
-                flags,
-            )
+            answer = advance(q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, out, flags)
             if answer[0] == ADVANCE_READABLE:
                 self.store()
                 return None
@@ -1665,24 +1629,7 @@ class FusedTick:
                 if self._layers
                 else s.mats[M_K].copy()
             )
-            code, budget = measure(
-                q,
-                R,
-                p,
-                wrench,
-                K_lag,
-                s.F,
-                s.ints,
-                s.vecs,
-                s.mats,
-                s.poses,
-                s.rings,
-                s.meta,
-                s.sums,
-                c,
-                out,
-                flags,
-            )
+            code, budget = measure(q, R, p, wrench, K_lag, *s.arrays, c, out, flags)
             if code == ADVANCE_READABLE:
                 self.store()
                 return None
@@ -1693,24 +1640,8 @@ class FusedTick:
             K = np.array(estimator.stiffness, dtype=float)
             if s.ints[I_UPDATES] < c[C_WARMUP]:  # still warming up: excite in place
                 return self._warm_up(q, R, p, J, wrench, budget, K, flags)
-            answer = plan(
-                q,
-                R,
-                p,
-                J,
-                K,
-                budget,
-                s.F,
-                s.ints,
-                s.vecs,
-                s.mats,
-                s.poses,
-                c,
-                self._qp,
-                self._arm_rows,
-                out,
-                flags,
-            )
+            state = s.arrays[:5]  # F, ints, vecs, mats, poses
+            answer = plan(q, R, p, J, K, budget, *state, c, self._qp, self._arm_rows, out, flags)
         code, budget, alpha, task_error, limit_value, k, flat = answer
         m.alpha = float(alpha)
         w_plan = out[0].copy()
@@ -1889,15 +1820,7 @@ class FusedTick:
     def _commit_still(self) -> None:
         """WrenchBound.commit(0) on the arrays (a tick that holds still)."""
         if self.constants[C_LATENCY] > 0.0:
-            ring, meta = self.state.rings[R_PENDING], self.state.meta
-            head, count = meta[R_PENDING]
-            cap = len(ring)
-            if count == cap:
-                ring[head] = 0.0
-                meta[R_PENDING, 0] = (head + 1) % cap
-            else:
-                ring[(head + count) % cap] = 0.0
-                meta[R_PENDING, 1] = count + 1
+            _push(self.state.rings[R_PENDING], self.state.meta, R_PENDING, np.zeros(1))
 
 
 _STATUSES = {

@@ -381,24 +381,7 @@ def build_default_qp(
     length = alpha if c.metric == "paper" else config.safety.limit_length
     wrench_limit = (1.0 - c.safety_margin) * config.safety.w_max
     gamma = 1.0 if c.barrier_gamma is None else c.barrier_gamma
-    params = np.array(
-        [
-            config.dt,
-            c.max_linear_speed,
-            c.max_angular_speed,
-            speed_scale,
-            c.kappa,
-            c.regularization,
-            c.task_gain,
-            c.slack_weight,
-            wrench_limit,
-            length,
-            config.safety.w_max,
-            gamma,
-            c.wrench_trust_region,
-            JOINT_ROW_MARGIN,
-        ]
-    )
+    params = assemble_params(config, speed_scale, length)
     error = pose_error(pose, goal) if error is None else error
     wrench = np.asarray(wrench, dtype=float)
     P, q_cost, A, lower, upper, lb, ub, limit_value = kernels.assemble(
@@ -437,6 +420,31 @@ def build_default_qp(
             "trust_region": slice(1, 1 + N_TWIST),
             "joint_limits": slice(1 + N_TWIST, 1 + N_TWIST + n),
         },
+    )
+
+
+def assemble_params(config: ControllerConfig, speed_scale: float, length: float) -> np.ndarray:
+    """The scalar settings :func:`~safe_manip.kernels.assemble` takes, in the order of
+    :data:`~safe_manip.kernels.PARAMS` (``length``: the planning limit's metric length L, α̂ for
+    the paper's metric)."""
+    c = config.planning
+    return np.array(
+        [
+            config.dt,
+            c.max_linear_speed,
+            c.max_angular_speed,
+            speed_scale,
+            c.kappa,
+            c.regularization,
+            c.task_gain,
+            c.slack_weight,
+            (1.0 - c.safety_margin) * config.safety.w_max,
+            length,
+            config.safety.w_max,
+            1.0 if c.barrier_gamma is None else c.barrier_gamma,
+            c.wrench_trust_region,
+            JOINT_ROW_MARGIN,
+        ]
     )
 
 
