@@ -96,6 +96,7 @@ __all__ = [
     "N_TWIST",
     "N_VARS",
     "TickQP",
+    "assemble_params",
     "build_default_qp",
     "build_qp",
     "default_constraints",
