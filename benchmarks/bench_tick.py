@@ -154,7 +154,9 @@ class DaqpFloor:
 
 def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
     """The fused tick's stages, timed inside ``step()`` on the DAQP path: the Pinocchio call,
-    ``fused.advance``, DAQP's solve, ``fused.finish``, and the rest (the Python around them).
+    the one compiled call ``fused.advance_daqp`` (``advance``, DAQP's C solve and ``finish``;
+    or, with a daqp whose C structs are not mirrored, ``fused.advance``, ``daqp.solve`` and
+    ``fused.finish``), and the rest (the Python around them).
 
     Each stage is wrapped in a timer for this run only (~0.3 µs per wrapper, counted in the
     stage): not interleaved with the peers, a separate pass over the same ticks.
@@ -189,10 +191,13 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
         SE3=pin.SE3,
     )
     solver = types.SimpleNamespace(solve=timed(fused._daqp.solve, "DAQP solve (its Python call)"))
-    saved = (fused.pin, fused._daqp, fused.advance, fused.finish)
+    saved = (fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp)
     fused.pin, fused._daqp = kinematics, solver  # type: ignore[assignment]
     fused.advance = timed(fused.advance, "fused.advance")  # type: ignore[assignment]
     fused.finish = timed(fused.finish, "fused.finish")  # type: ignore[assignment]
+    fused.advance_daqp = timed(  # type: ignore[assignment]
+        fused.advance_daqp, "fused.advance_daqp (advance, DAQP's C solve, finish)"
+    )
     steps: list[int] = []
     gc.collect()
     gc.disable()
@@ -203,7 +208,7 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
             steps.append(clock() - t0)
     finally:
         gc.enable()
-        fused.pin, fused._daqp, fused.advance, fused.finish = saved
+        fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp = saved
     medians = {label: float(np.median(v)) / 1e3 for label, v in times.items()}
     total = float(np.median(steps)) / 1e3
     result = {label: {"median": m} for label, m in medians.items()}

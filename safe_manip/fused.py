@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -70,6 +70,7 @@ from .manipulator import (
     Status,
     StepResult,
 )
+from .planning import daqp_native
 from .planning.parts import Rows
 from .planning.planner import QPPlanner
 from .planning.qp import DEFAULT_ALPHA, N_TWIST, N_VARS, TickQP, assemble_params
@@ -884,6 +885,7 @@ def qp_views(flat: np.ndarray, n: int, m: int) -> tuple[Any, ...]:
     return inverse, P, A, q_cost, lower, upper, flat[at : at + 7], flat[at + 7 : at + 14]
 
 
+@njit(cache=True)
 def daqp_views(flat: np.ndarray, n: int, m: int, k: int) -> tuple[np.ndarray, ...]:
     """DAQP's arrays in :func:`plan`'s flat array: (P_y, q_y, rows (k, 7), upper, lower, d)."""
     at = 6 * n + 49 + 7 * m + 7 + 2 * m + 14
@@ -1183,6 +1185,83 @@ def finish(
     if active or limit_value < tol or binds:
         return T_LIMIT, slack
     return (T_EXPLORING if exploring else T_NORMAL), slack
+
+
+@njit(cache=True)
+def advance_daqp(
+    address: int,
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    wrench: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+    qp: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    flags: np.ndarray,
+    qdot: np.ndarray,
+    notes: np.ndarray,
+    solver: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[Any, ...]:
+    """The whole tick after the kinematics in one call: :func:`advance`, DAQP's C solve
+    (:func:`~safe_manip.planning.daqp_native.solve`, its buffers in ``solver``: problem,
+    result, x, λ, sense) and :func:`finish`.
+
+    ``out`` rows 5 and 6 keep the wrench planned on and the pose error (``finish`` writes rows
+    0 and 1 over them).
+
+    Returns:
+        (:func:`advance`'s code, :func:`finish`'s code, budget, α̂, task error, limit value, k,
+        flat, slack, DAQP's exit flag, its solve time [s]); with a code other than
+        ``ADVANCE_OK`` only the first six mean anything.
+    """
+    code, budget, alpha, task_error, limit_value, k, flat = advance(
+        q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags
+    )
+    out[5] = out[0]
+    out[6] = out[1]
+    if code != ADVANCE_OK:
+        return code, T_NORMAL, budget, alpha, task_error, limit_value, k, flat, 0.0, 0, 0.0
+    n = q.shape[0]
+    P_y, q_y, rows, up, low, d = daqp_views(flat, n, 1 + N_TWIST + n, k)
+    problem, result, x, lam, sense = solver
+    flag, seconds = daqp_native.solve(
+        address, P_y, q_y, rows, up, low, problem, result, x, lam, sense
+    )
+    answer = x / d if flag >= 1 else np.full(N_VARS, np.nan)
+    status, slack = finish(
+        True,
+        answer,
+        S_OPTIMAL,
+        0.0,
+        False,
+        flat,
+        limit_value,
+        qp[11],
+        q,
+        J,
+        arm,
+        c,
+        budget,
+        flags[G_EXPLORING] == 1,
+        mats[M_K],
+        out[5].copy(),
+        rings,
+        meta,
+        out,
+        qdot,
+        notes,
+    )
+    return code, status, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds
 
 
 # ---------------------------------------------------------------------------- the Python side
@@ -1513,13 +1592,18 @@ class FusedTick:
         # assemble()'s settings; plan() sets the speed scale and, for the paper's metric, L = α̂
         self._qp = assemble_params(c, 1.0, c.safety.limit_length)
         self._gamma = float(self._qp[11])  # the barrier rate γ
-        self._out = np.zeros((5, 6))
+        self._out = np.zeros((7, 6))  # rows: see plan(), finish() and advance_daqp()
         self._out[4] = manip._speed
         self._flags = np.zeros(4, dtype=np.int64)
         self._notes = np.zeros(6)
         solver = manip.planner.solver  # type: ignore[attr-defined]
         self._daqp = type(solver) is DaqpWorkspace and not solver.settings and _daqp is not None
         self._solver: TickSolver = solver
+        #: DAQP's C buffers when the whole tick is one compiled call (advance_daqp)
+        self._native: tuple[np.ndarray, ...] | None = None
+        if self._daqp and daqp_native.AVAILABLE:
+            b = daqp_native.NativeDaqp(N_VARS, 1 + N_TWIST + self._n)
+            self._native = (b.problem, b.result, b.x, b.lam, b.sense)
         self.constants = _constants(manip, self._daqp)
 
     @staticmethod
@@ -1614,7 +1698,40 @@ class FusedTick:
         R, p = placement.rotation, placement.translation
         s = self.state
         out, flags, c = self._out, self._flags, self.constants
+        qdot = np.zeros(n)
         warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
+        if warm and not self._layers and self._native is not None:  # one compiled call
+            code, done, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds = (
+                advance_daqp(
+                    daqp_native.ADDRESS,
+                    q,
+                    R,
+                    p,
+                    J,
+                    wrench,
+                    *s.arrays,
+                    c,
+                    self._qp,
+                    self._arm_rows,
+                    out,
+                    flags,
+                    qdot,
+                    self._notes,
+                    self._native,
+                )
+            )
+            if code == ADVANCE_READABLE:
+                self.store()
+                return None
+            K = s.mats[M_K].copy()
+            self._publish(K)
+            w_plan = out[5].copy()
+            context = self._context(R, p, K, w_plan, alpha, task_error)
+            if code == ADVANCE_GOAL:
+                return self._goal(context)
+            tick = _LazyTick(flat, n, out[6].copy(), w_plan, alpha, limit_value, self._qp)
+            message = f"daqp exit flag {flag}" if flag < 1 else ""
+            return self._conclude(done, slack, True, message, qdot, tick, seconds, context)
         if warm and not self._layers:
             answer = advance(q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, out, flags)
             if answer[0] == ADVANCE_READABLE:
@@ -1643,38 +1760,14 @@ class FusedTick:
             state = s.arrays[:5]  # F, ints, vecs, mats, poses
             answer = plan(q, R, p, J, K, budget, *state, c, self._qp, self._arm_rows, out, flags)
         code, budget, alpha, task_error, limit_value, k, flat = answer
-        m.alpha = float(alpha)
         w_plan = out[0].copy()
-        pose = None
-        if flags[G_TRAIL]:
-            pose = pin.SE3(R.copy(), p.copy())
-            m.trail._trail.append(pose)
-        if flags[G_CLASSIFY]:
-            pose = pose or pin.SE3(R.copy(), p.copy())
-            m.atlas.update(pose, K, w_plan.copy())
-        region = m.atlas.active
-        constraint = region.constraint if region is not None else None
-        w_max = c[C_W_MAX]
-        ratio = s.F[F_READING_NORM] / w_max
-        bound = s.F[F_VALUE] / w_max
+        context = self._context(R, p, K, w_plan, alpha, task_error)
         if code == ADVANCE_GOAL:
-            self._commit_still()
-            return _FusedResult(
-                np.zeros(n),
-                np.zeros(6),
-                Status.GOAL_REACHED,
-                w_plan,
-                K.copy(),
-                constraint,
-                alpha=alpha,
-                wrench_ratio=ratio,
-                wrench_bound=bound,
-                task_error=task_error,
-            )
+            return self._goal(context)
         tick = _LazyTick(flat, n, out[1].copy(), w_plan, alpha, limit_value, self._qp)
         message = ""
         if self._daqp:
-            P_y, q_y, rows, up, low, d = daqp_views(flat, n, 7 + n, k)
+            P_y, q_y, rows, up, low, d = daqp_views(flat, n, 1 + N_TWIST + n, k)
             start = time.perf_counter()
             try:
                 x, _, flag, _ = _daqp.solve(P_y, q_y, rows, up, low)
@@ -1692,9 +1785,7 @@ class FusedTick:
             status = _SOLVE_STATUS[outcome.status]
             slack, active = float(outcome.slack), bool(outcome.limit_active)
             message, solve_time = outcome.message, outcome.solve_time
-        qdot = np.zeros(n)
-        notes = self._notes
-        code, slack = finish(
+        done, slack = finish(
             raw,
             x_answer,
             status,
@@ -1715,8 +1806,70 @@ class FusedTick:
             s.meta,
             out,
             qdot,
-            notes,
+            self._notes,
         )
+        return self._conclude(done, slack, raw, message, qdot, tick, solve_time, context)
+
+    def _context(
+        self,
+        R: np.ndarray,
+        p: np.ndarray,
+        K: np.ndarray,
+        w_plan: np.ndarray,
+        alpha: float,
+        task_error: float,
+    ) -> _Context:
+        """After the plan: α̂ published, the trail and the atlas (Algorithm 2) updated; what
+        every result of this tick reports."""
+        m, s, flags = self.manip, self.state, self._flags
+        m.alpha = float(alpha)
+        pose = None
+        if flags[G_TRAIL]:
+            pose = pin.SE3(R.copy(), p.copy())
+            m.trail._trail.append(pose)
+        if flags[G_CLASSIFY]:
+            pose = pose or pin.SE3(R.copy(), p.copy())
+            m.atlas.update(pose, K, w_plan.copy())
+        region = m.atlas.active
+        w_max = self.constants[C_W_MAX]
+        return _Context(
+            K,
+            w_plan,
+            region.constraint if region is not None else None,
+            float(alpha),
+            float(s.F[F_READING_NORM] / w_max),
+            float(s.F[F_VALUE] / w_max),
+            float(task_error),
+        )
+
+    def _goal(self, t: _Context) -> StepResult:
+        self._commit_still()
+        return _FusedResult(
+            np.zeros(self._n),
+            np.zeros(6),
+            Status.GOAL_REACHED,
+            t.w_plan,
+            t.K.copy(),
+            t.constraint,
+            alpha=t.alpha,
+            wrench_ratio=t.ratio,
+            wrench_bound=t.bound,
+            task_error=t.task_error,
+        )
+
+    def _conclude(
+        self,
+        done: int,
+        slack: float,
+        raw: bool,
+        message: str,
+        qdot: np.ndarray,
+        tick: _LazyTick,
+        solve_time: float,
+        t: _Context,
+    ) -> StepResult:
+        """The tick's result from :func:`finish`'s code and notes."""
+        notes, out = self._notes, self._out
         if raw and notes[N_WHY]:
             why = (
                 f"answer violated constraints by {notes[N_VIOLATION]:.3g}"
@@ -1724,24 +1877,24 @@ class FusedTick:
                 else f"answer needs {notes[N_EXCESS]:.3g} N more slack than standing still"
             )
             message = f"{why}; scaled by {notes[N_SOLVE_SCALE]:.3g}"
-        elif raw and code == T_SOLVER_FAILURE and not message:
+        elif raw and done == T_SOLVER_FAILURE and not message:
             message = "solver returned no finite solution"
-        if code in (T_SOLVER_FAILURE, T_NON_FINITE):
+        if done in (T_SOLVER_FAILURE, T_NON_FINITE):
             self._commit_still()
-            failed = code == T_SOLVER_FAILURE
+            failed = done == T_SOLVER_FAILURE
             return _FusedResult(
-                np.zeros(n),
+                np.zeros(self._n),
                 np.zeros(6),
                 Status.HOLD_SOLVER_FAILURE,
-                w_plan if failed else np.zeros(6),
-                K.copy(),
-                constraint,
+                t.w_plan if failed else np.zeros(6),
+                t.K.copy(),
+                t.constraint,
                 tick,  # type: ignore[arg-type]  # read back as a TickQP (_FusedResult.problem)
                 solve_time,
-                alpha,
-                ratio,
-                bound,
-                task_error,
+                t.alpha,
+                t.ratio,
+                t.bound,
+                t.task_error,
                 message=(message or "solver failed: holding still")
                 if failed
                 else ("non-finite command"),
@@ -1755,16 +1908,16 @@ class FusedTick:
         return _FusedResult(
             qdot,
             out[0].copy(),
-            _STATUSES[code],
+            _STATUSES[done],
             out[1].copy(),
-            K.copy(),
-            constraint,
+            t.K.copy(),
+            t.constraint,
             tick,  # type: ignore[arg-type]
             solve_time,
-            alpha,
-            ratio,
-            bound,
-            task_error,
+            t.alpha,
+            t.ratio,
+            t.bound,
+            t.task_error,
             slack,
             message,
         )
@@ -1831,6 +1984,18 @@ _STATUSES = {
 }
 
 _NAN7 = np.full(N_VARS, np.nan)  # (writeable: a read-only array is another numba type)
+
+
+class _Context(NamedTuple):
+    """What every result of a planned tick reports (:meth:`FusedTick._context`)."""
+
+    K: np.ndarray
+    w_plan: np.ndarray
+    constraint: Any
+    alpha: float
+    ratio: float
+    bound: float
+    task_error: float
 
 
 class _LazyTick:

@@ -8,6 +8,7 @@ with OSQP — while the fused path really runs (it is checked to carry most tick
 
 from __future__ import annotations
 
+import ctypes
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from hypothesis import strategies as st
 
 import safe_manip as sm
 from safe_manip import fused, kernels
+from safe_manip.planning import daqp_native
 from safe_manip.validation.campaign import (
     BlindStiffnessEstimator,
     FailingSolver,
@@ -151,6 +153,70 @@ def test_a_wrong_estimate_keeps_the_fused_path(wrap) -> None:
         np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
     assert carried > 3000
     assert fast.estimator.updates == slow.estimator.updates
+
+
+@pytest.mark.skipif(not daqp_native.AVAILABLE, reason="this daqp's C structs are not mirrored")
+def test_the_one_call_tick_is_the_python_called_daqp_tick() -> None:
+    """With DAQP the tick after the kinematics is one compiled call (DAQP's C function called
+    from the kernel): bit for bit what the fused tick does calling ``daqp.solve`` from Python."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    native = _controller(problem, "daqp", fused_tick=True)
+    python = _controller(problem, "daqp", fused_tick=True)
+    assert native.fused._native is not None
+    python.fused._native = None  # the solve through daqp.solve, between two compiled calls
+    calls = []
+    solve = fused._daqp.solve
+
+    def counted(*args):
+        calls.append(1)
+        return solve(*args)
+
+    fused._daqp.solve = counted
+    native_ticks = 0
+    try:
+        for k in range(len(episode)):
+            before, ready = len(calls), native.estimator.ready  # (ready before the tick)
+            a = native.step(episode.q[k], episode.wrench[k])
+            one_call = native.fused.active and ready
+            if one_call:  # (the readable tick, between, calls daqp.solve)
+                assert len(calls) == before, k
+            b = python.step(episode.q[k], episode.wrench[k])
+            assert a.status == b.status, k
+            np.testing.assert_array_equal(a.qdot, b.qdot)
+            np.testing.assert_array_equal(a.twist, b.twist)
+            assert a.message == b.message, k
+            if one_call and a.status is not sm.Status.GOAL_REACHED:
+                assert 0.0 < a.solve_time < 0.01, k  # DAQP's own clock
+                native_ticks += 1
+    finally:
+        fused._daqp.solve = solve
+    assert native_ticks > 3000
+
+
+@pytest.mark.skipif(not daqp_native.AVAILABLE, reason="this daqp's C structs are not mirrored")
+def test_a_daqp_failure_inside_the_one_call_tick_holds_still(monkeypatch) -> None:
+    """DAQP's exit flag < 1 (here a stand-in C function that reports -3) makes the tick hold
+    still with the reason, as the readable tick does."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    manip = _controller(problem, "daqp", fused_tick=True)
+    for k in range(2500):
+        manip.step(episode.q[k], episode.wrench[k])
+    assert manip.fused.active
+
+    @ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
+    def failing(result, problem, settings):
+        daqp_native._Result.from_address(result).exitflag = -3
+
+    monkeypatch.setattr(daqp_native, "ADDRESS", ctypes.cast(failing, ctypes.c_void_p).value)
+    a = manip.step(episode.q[2500], episode.wrench[2500])
+    assert a.status is sm.Status.HOLD_SOLVER_FAILURE
+    assert a.message == "daqp exit flag -3"
+    assert not np.any(a.qdot)
+    assert manip.fused.active  # a failed solve is a fused tick's outcome, not a hand-over
 
 
 def test_replacing_a_part_hands_over_to_the_readable_tick() -> None:

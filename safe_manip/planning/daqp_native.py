@@ -1,0 +1,185 @@
+"""DAQP's C solver, called from compiled code (the fused tick's solve, no Python in between).
+
+``daqp.solve`` is a Python call: ~7 µs on the tick QP, of which the C solve is ~2 µs, the rest
+is argument parsing and the result's arrays. The fused tick (:mod:`safe_manip.fused`) calls
+DAQP's public C function instead, from inside its compiled kernel::
+
+    void daqp_quadprog(DAQPResult *res, DAQPProblem *qp, DAQPSettings *settings);
+
+(DAQP's ``api.h``; ``settings = NULL`` selects DAQP's defaults, the settings ``daqp.solve``
+passes when called without keywords). The function is the one the daqp Python package's
+extension module is built from and exports; :mod:`ctypes` finds it and the kernel calls it at
+its **address, an argument** (:func:`call_c`, an intrinsic through numba's public extension
+API): numba cannot cache a kernel that reads a ctypes pointer from a global — a kernel compiled
+again in every process would cost seconds per process — and a ctypes function passed as an
+argument costs ~2.5 µs per call to type.
+
+The C structs ``DAQPProblem`` and ``DAQPResult`` are mirrored below as :mod:`ctypes`
+structures (their numpy record dtypes are what the kernel writes). Their layout is DAQP's and
+has changed between its versions (``DAQPResult`` gained fields in 2025): the mirror is checked
+against the headers of daqp 0.10.0 and 0.11.0, and for any other version — or a build that does
+not export the symbol — :data:`AVAILABLE` is ``False`` and the fused tick calls ``daqp.solve``
+from Python as before. ``tests/test_daqp_native.py`` checks the compiled call against
+``daqp.solve``, bit for bit, on recorded tick QPs and random ones.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.metadata
+from typing import Any
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+__all__ = ["ADDRESS", "AVAILABLE", "LAYOUT_VERSIONS", "NativeDaqp", "call_c", "solve"]
+
+#: daqp releases (major.minor) whose C structs match the mirror below.
+LAYOUT_VERSIONS = ("0.10", "0.11")
+
+
+class _Problem(ctypes.Structure):
+    """``DAQPProblem`` (types.h): min ½ xᵀHx + fᵀx, blower ≤ [x_s; A x] ≤ bupper."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("m", ctypes.c_int),  # rows of bupper: ms simple bounds, then the rows of A
+        ("ms", ctypes.c_int),
+        ("H", ctypes.c_void_p),
+        ("f", ctypes.c_void_p),
+        ("A", ctypes.c_void_p),
+        ("bupper", ctypes.c_void_p),
+        ("blower", ctypes.c_void_p),
+        ("sense", ctypes.c_void_p),
+        ("break_points", ctypes.c_void_p),
+        ("nh", ctypes.c_int),
+        ("problem_type", ctypes.c_int),
+    ]
+
+
+class _Result(ctypes.Structure):
+    """``DAQPResult`` (api.h)."""
+
+    _fields_ = [
+        ("x", ctypes.c_void_p),
+        ("lam", ctypes.c_void_p),
+        ("fval", ctypes.c_double),
+        ("soft_slack", ctypes.c_double),
+        ("exitflag", ctypes.c_int),
+        ("iter", ctypes.c_int),
+        ("nodes", ctypes.c_int),
+        ("solve_time", ctypes.c_double),
+        ("setup_time", ctypes.c_double),
+    ]
+
+
+PROBLEM = np.dtype(_Problem, align=True)
+RESULT = np.dtype(_Result, align=True)
+
+
+def _quadprog() -> Any:
+    """DAQP's ``daqp_quadprog`` as a ctypes function, or ``None`` where the mirror may not fit."""
+    try:
+        import daqp
+    except ImportError:
+        return None
+    try:
+        version = importlib.metadata.version("daqp")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - a source checkout
+        return None
+    if ".".join(version.split(".")[:2]) not in LAYOUT_VERSIONS:
+        return None
+    try:
+        function = ctypes.CDLL(daqp.__file__).daqp_quadprog
+    except (OSError, AttributeError):  # pragma: no cover - a build that hides its C symbols
+        return None
+    function.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    function.restype = None
+    return function
+
+
+_QUADPROG = _quadprog()
+#: Whether the fused tick can solve with DAQP's C function.
+AVAILABLE = _QUADPROG is not None
+#: The address of ``daqp_quadprog`` for the compiled kernels (0 if unavailable).
+ADDRESS: int = (ctypes.cast(_QUADPROG, ctypes.c_void_p).value or 0) if AVAILABLE else 0
+
+
+@intrinsic
+def call_c(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
+    """``void f(void *a, void *b, void *c)`` at ``address`` (integers), from compiled code."""
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        pointer = ir.IntType(8).as_pointer()
+        function_type = ir.FunctionType(ir.VoidType(), [pointer, pointer, pointer])
+        function = builder.inttoptr(args[0], function_type.as_pointer())
+        builder.call(function, [builder.inttoptr(arg, pointer) for arg in args[1:]])
+        return context.get_dummy_value()
+
+    return types.void(address, a, b, c), codegen
+
+
+class NativeDaqp:
+    """The buffers one controller's compiled solves write: the C structs, x, λ, the senses.
+
+    Args:
+        n: variables; rows: the most rows of A a tick can have (simple bounds: n of them).
+    """
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.problem = np.zeros(1, dtype=PROBLEM)
+        self.result = np.zeros(1, dtype=RESULT)
+        self.x = np.zeros(n)
+        self.lam = np.zeros(n + rows)
+        self.sense = np.zeros(n + rows, dtype=np.intc)  # 0: an inequality, inactive at start
+
+
+@njit(cache=True)
+def solve(
+    address: int,
+    H: np.ndarray,
+    f: np.ndarray,
+    A: np.ndarray,
+    upper: np.ndarray,
+    lower: np.ndarray,
+    problem: np.ndarray,
+    result: np.ndarray,
+    x: np.ndarray,
+    lam: np.ndarray,
+    sense: np.ndarray,
+) -> tuple[int, float]:
+    """``daqp.solve(H, f, A, upper, lower)`` from compiled code, into ``x`` (and ``lam``).
+
+    Args:
+        address: :data:`ADDRESS`.
+        H (n, n), f (n,), A (k, n), upper, lower (n + k,): the QP as ``daqp.solve`` takes it
+            (the first n bounds are simple bounds on x); C-contiguous float64.
+        problem, result, x, lam, sense: a :class:`NativeDaqp`'s buffers (``sense`` zero).
+
+    Returns:
+        (DAQP's exit flag — ≥ 1 solved —, its setup + solve time [s]).
+    """
+    n, m = H.shape[0], upper.shape[0]
+    p = problem[0]
+    p.n = n
+    p.m = m
+    p.ms = m - A.shape[0]
+    p.H = H.ctypes.data
+    p.f = f.ctypes.data
+    p.A = A.ctypes.data
+    p.bupper = upper.ctypes.data
+    p.blower = lower.ctypes.data
+    p.sense = sense.ctypes.data
+    p.break_points = 0
+    p.nh = 0
+    p.problem_type = 0
+    r = result[0]
+    r.x = x.ctypes.data
+    r.lam = lam.ctypes.data
+    r.exitflag = 0
+    sense[:m] = 0  # DAQP marks the active set in it
+    call_c(address, result.ctypes.data, problem.ctypes.data, 0)  # settings NULL: the defaults
+    r = result[0]
+    return r.exitflag, r.setup_time + r.solve_time
