@@ -1600,7 +1600,8 @@ class FusedTick:
         self._daqp = type(solver) is DaqpWorkspace and not solver.settings and _daqp is not None
         self._solver: TickSolver = solver
         #: DAQP's C buffers when the whole tick is one compiled call (advance_daqp)
-        self._native: tuple[np.ndarray, ...] | None = None
+        self._native: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+        self._native = None
         if self._daqp and daqp_native.AVAILABLE:
             b = daqp_native.NativeDaqp(N_VARS, 1 + N_TWIST + self._n)
             self._native = (b.problem, b.result, b.x, b.lam, b.sense)

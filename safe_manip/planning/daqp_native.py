@@ -180,6 +180,7 @@ def solve(
     r.lam = lam.ctypes.data
     r.exitflag = 0
     sense[:m] = 0  # DAQP marks the active set in it
-    call_c(address, result.ctypes.data, problem.ctypes.data, 0)  # settings NULL: the defaults
+    # settings NULL: DAQP's defaults (mypy reads the intrinsic's typing context as an argument)
+    call_c(address, result.ctypes.data, problem.ctypes.data, 0)  # type: ignore[call-arg]
     r = result[0]
     return r.exitflag, r.setup_time + r.solve_time
