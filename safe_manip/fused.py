@@ -57,6 +57,7 @@ from .estimation import (
     GATE,
     NOISE_FACTOR,
     WARMUP_RETURN_RATE,
+    ProbeEstimator,
     RecursiveLeastSquares,
 )
 from .exploration import MultiSine
@@ -169,8 +170,9 @@ _MA_RINGS = (R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R
     C_RECOVERY_TOL,
     C_DAQP,
     C_WARM_DELAY,
-) = range(40)
-N_PARAMS = 40
+    C_ESTIMATE,
+) = range(41)
+N_PARAMS = 41
 
 # What advance() found.
 ADVANCE_OK, ADVANCE_READABLE, ADVANCE_GOAL = 0, 1, 2
@@ -733,7 +735,8 @@ def measure(
 
     flags[G_STALE] = 1 if stale else 0
     out[0] = w_plan
-    _estimate(R, p, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c)
+    if c[C_ESTIMATE] > 0.0:
+        _estimate(R, p, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c)
     return ADVANCE_OK, budget
 
 
@@ -1316,8 +1319,7 @@ class FusedState:
         c = manip.config
         a = manip.assumptions
         est = _unwrap(manip.estimator)[1]
-        assert isinstance(est, RecursiveLeastSquares)
-        lag = est._lag
+        lag = est._lag if isinstance(est, RecursiveLeastSquares) else 0
         caps = {
             R_BOUND_POSES: (a.window + a.delay, 12),
             R_PENDING: (max(a.latency, 1), 1),
@@ -1369,53 +1371,32 @@ class FusedState:
         F, ints, vecs, mats, poses, rings, meta, _ = self.arrays
         bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
         est = _unwrap(manip.estimator)[1]
-        assert isinstance(est, RecursiveLeastSquares)
         assert bound._last_pose is not None
         assert monitor._last_pose is not None
         assert energy._last is not None
-        assert est._reference is not None
+        F[:] = 0.0
+        ints[:] = 0
+        vecs[:] = 0.0
+        mats[:] = 0.0
         F[F_VALUE], F[F_FRESH], F[F_UNSEEN] = bound.value, bound.fresh, bound.unseen
         F[F_PATH] = monitor._path
         F[F_ENERGY] = energy.energy
         F[F_ALPHA] = manip.alpha
-        F[F_RESIDUAL] = est._residual
-        d = est.detector
-        F[F_RES_POWER], F[F_SIG_POWER], F[F_NOISE_POWER] = (
-            d.residual_power,
-            d.signal_power,
-            d.noise_power,
-        )
-        F[F_EXC_LEVEL] = est._excitation_level
         ints[I_REJECTED] = manip._rejected
         ints[I_TICKS] = manip._ticks
-        ints[I_RLS_TICK] = est._tick
-        ints[I_UPDATES] = est._updates
-        ints[I_EXPLORE_UNTIL] = est._explore_until
-        ints[I_FLUSH_UNTIL] = est._flush_until
-        ints[I_GATED] = d.gated
-        ints[I_CHANGES] = est.changes
         ints[I_HAS_READING] = manip._last_reading is not None
-        vecs[:] = 0.0
         vecs[V_LAST_WRENCH] = manip._last_wrench
         if manip._last_reading is not None:
             vecs[V_LAST_READING] = manip._last_reading
         vecs[V_LEAD] = lag._lead
-        vecs[V_POSE_NOW] = est._pose_now
-        vecs[V_POSE_FILTERED] = est._pose_filtered
         vecs[V_ENERGY_WRENCH] = energy._last[1]
-        vecs[V_SCALE] = est._scale
-        excitation = est._excitation
-        if isinstance(excitation, MultiSine):
-            vecs[V_DISPLACEMENT] = excitation._displacement
-            vecs[V_OMEGA] = excitation._omega
-        mats[M_P] = est.filter.P
-        mats[M_THETA] = est.filter.theta
         mats[M_K] = est._K
         poses[P_BOUND] = _pose_row(bound._last_pose)
         poses[P_MONITOR] = _pose_row(monitor._last_pose)
         poses[P_ENERGY] = _pose_row(energy._last[0])
         poses[P_LAG_REF] = 0.0 if lag._reference is None else _pose_row(lag._reference)
-        poses[P_RLS_REF] = _pose_row(est._reference)
+        if isinstance(est, RecursiveLeastSquares):
+            self._load_rls(est)
         trail = manip.trail
         last = trail._trail[-1] if trail._trail else trail._start
         assert last is not None
@@ -1427,8 +1408,39 @@ class FusedState:
         _fill_ring(rings[R_READINGS], meta, R_READINGS, monitor._readings)
         _fill_ring(rings[R_MEAN_PATH], meta, R_MEAN_PATH, [[v] for v in monitor._mean_path])
         _fill_ring(rings[R_SAMPLES], meta, R_SAMPLES, [[v] for v in monitor._samples])
-        averages = (*_lag_averages(lag), *_rls_averages(est))
-        for s, (r, average) in enumerate(zip(_MA_RINGS, averages, strict=True)):
+        for s, (r, average) in enumerate(zip(_MA_RINGS[:3], _lag_averages(lag), strict=True)):
+            _fill_ring(rings[r], meta, r, average._samples)
+            self.sums[s] = average._sum
+
+    def _load_rls(self, est: RecursiveLeastSquares) -> None:
+        F, ints, vecs, mats, poses, rings, meta, _ = self.arrays
+        assert est._reference is not None
+        F[F_RESIDUAL] = est._residual
+        d = est.detector
+        F[F_RES_POWER], F[F_SIG_POWER], F[F_NOISE_POWER] = (
+            d.residual_power,
+            d.signal_power,
+            d.noise_power,
+        )
+        F[F_EXC_LEVEL] = est._excitation_level
+        ints[I_RLS_TICK] = est._tick
+        ints[I_UPDATES] = est._updates
+        ints[I_EXPLORE_UNTIL] = est._explore_until
+        ints[I_FLUSH_UNTIL] = est._flush_until
+        ints[I_GATED] = d.gated
+        ints[I_CHANGES] = est.changes
+        vecs[V_POSE_NOW] = est._pose_now
+        vecs[V_POSE_FILTERED] = est._pose_filtered
+        vecs[V_SCALE] = est._scale
+        excitation = est._excitation
+        if isinstance(excitation, MultiSine):
+            vecs[V_DISPLACEMENT] = excitation._displacement
+            vecs[V_OMEGA] = excitation._omega
+        mats[M_P] = est.filter.P
+        mats[M_THETA] = est.filter.theta
+        poses[P_RLS_REF] = _pose_row(est._reference)
+        rls_rings = zip(_MA_RINGS[3:], _rls_averages(est), strict=True)
+        for s, (r, average) in enumerate(rls_rings, start=3):
             _fill_ring(rings[r], meta, r, average._samples)
             self.sums[s] = average._sum
         _fill_ring(rings[R_RLS_READINGS], meta, R_RLS_READINGS, est._readings)
@@ -1437,10 +1449,9 @@ class FusedState:
 
     def store(self, manip: SafeManipulator) -> None:
         """Copy the arrays back into the readable parts."""
-        F, ints, vecs, mats, poses, rings, meta, _ = self.arrays
+        F, ints, vecs, _, poses, rings, meta, _ = self.arrays
         bound, monitor, energy, lag = manip.bound, manip.monitor, manip.energy, manip._lag
         est = _unwrap(manip.estimator)[1]
-        assert isinstance(est, RecursiveLeastSquares)
         bound.value, bound.fresh, bound.unseen = (
             float(F[F_VALUE]),
             float(F[F_FRESH]),
@@ -1449,29 +1460,14 @@ class FusedState:
         monitor._path = float(F[F_PATH])
         energy.energy = float(F[F_ENERGY])
         manip.alpha = float(F[F_ALPHA])
-        est._residual = float(F[F_RESIDUAL])
-        d = est.detector
-        d.residual_power = float(F[F_RES_POWER])
-        d.signal_power = float(F[F_SIG_POWER])
-        d.noise_power = float(F[F_NOISE_POWER])
-        est._excitation_level = float(F[F_EXC_LEVEL])
         manip._rejected = int(ints[I_REJECTED])
         manip._ticks = int(ints[I_TICKS])
-        est._tick = int(ints[I_RLS_TICK])
-        est._updates = int(ints[I_UPDATES])
-        est._explore_until = int(ints[I_EXPLORE_UNTIL])
-        est._flush_until = int(ints[I_FLUSH_UNTIL])
-        d.gated = int(ints[I_GATED])
-        est.changes = int(ints[I_CHANGES])
         manip._last_wrench = vecs[V_LAST_WRENCH].copy()
         if ints[I_HAS_READING]:
             manip._last_reading = vecs[V_LAST_READING].copy()
         lag._lead = vecs[V_LEAD].copy()
-        est._pose_now = vecs[V_POSE_NOW].copy()
-        est._pose_filtered = vecs[V_POSE_FILTERED].copy()
-        est.filter.P = mats[M_P].copy()
-        est.filter.theta = mats[M_THETA].copy()
-        est._K = mats[M_K].copy()
+        if isinstance(est, RecursiveLeastSquares):
+            self._store_rls(est)
         manip._psd_cache = None
         bound._last_pose = _se3(poses[P_BOUND])
         monitor._last_pose = _se3(poses[P_MONITOR])
@@ -1491,8 +1487,32 @@ class FusedState:
         )
         monitor._samples.clear()
         monitor._samples.extend(float(v[0]) for v in _ring_rows(rings[R_SAMPLES], meta, R_SAMPLES))
-        averages = (*_lag_averages(lag), *_rls_averages(est))
-        for s, (r, average) in enumerate(zip(_MA_RINGS, averages, strict=True)):
+        for s, (r, average) in enumerate(zip(_MA_RINGS[:3], _lag_averages(lag), strict=True)):
+            average._samples.clear()
+            average._samples.extend(_ring_rows(rings[r], meta, r))
+            average._sum = self.sums[s].copy()
+
+    def _store_rls(self, est: RecursiveLeastSquares) -> None:
+        F, ints, vecs, mats, _, rings, meta, _ = self.arrays
+        est._residual = float(F[F_RESIDUAL])
+        d = est.detector
+        d.residual_power = float(F[F_RES_POWER])
+        d.signal_power = float(F[F_SIG_POWER])
+        d.noise_power = float(F[F_NOISE_POWER])
+        est._excitation_level = float(F[F_EXC_LEVEL])
+        est._tick = int(ints[I_RLS_TICK])
+        est._updates = int(ints[I_UPDATES])
+        est._explore_until = int(ints[I_EXPLORE_UNTIL])
+        est._flush_until = int(ints[I_FLUSH_UNTIL])
+        d.gated = int(ints[I_GATED])
+        est.changes = int(ints[I_CHANGES])
+        est._pose_now = vecs[V_POSE_NOW].copy()
+        est._pose_filtered = vecs[V_POSE_FILTERED].copy()
+        est.filter.P = mats[M_P].copy()
+        est.filter.theta = mats[M_THETA].copy()
+        est._K = mats[M_K].copy()
+        rls_rings = zip(_MA_RINGS[3:], _rls_averages(est), strict=True)
+        for s, (r, average) in enumerate(rls_rings, start=3):
             average._samples.clear()
             average._samples.extend(_ring_rows(rings[r], meta, r))
             average._sum = self.sums[s].copy()
@@ -1508,7 +1528,6 @@ def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
     c = manip.config
     a = manip.assumptions
     est = _unwrap(manip.estimator)[1]
-    assert isinstance(est, RecursiveLeastSquares)
     robot = manip.robot
     values = {
         C_DT: c.dt,
@@ -1530,18 +1549,8 @@ def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
         C_PAPER_METRIC: c.planning.metric == "paper",
         C_ALPHA_RATE: ALPHA_RATE,
         C_LAG_ACTIVE: manip._lag._active,
-        C_RLS_LAG: est._lag,
-        C_WARMUP: est._warmup,
-        C_SETTLE: est._settle,
-        C_FLUSH: est.detector.flush,
-        C_THRESHOLD: est.detector.threshold,
-        C_RATE: est.detector.rate,
-        C_FORGETTING: est.filter.forgetting,
-        C_P0: est.filter.p0,
-        C_RLS_ALPHA: est._alpha,
         C_EXPLORE_SPEED: c.estimator.explore_speed,
         C_CLASSIFY_EVERY: manip._classify_every,
-        C_EXC_KIND: est._excitation is not None,
         C_EXC_FLOOR: c.excitation.floor,
         C_EXC_RATE: EXCITATION_RATE,
         C_GOAL_TOL: c.planning.goal_tolerance,
@@ -1550,8 +1559,26 @@ def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
         C_MAX_DAMPING: robot.max_damping,
         C_RECOVERY_TOL: RECOVERY_TOL,
         C_DAQP: daqp,
-        C_WARM_DELAY: est.warmup.delay,
     }
+    if isinstance(est, RecursiveLeastSquares):
+        values.update(
+            {
+                C_ESTIMATE: True,
+                C_RLS_LAG: est._lag,
+                C_WARMUP: est._warmup,
+                C_SETTLE: est._settle,
+                C_FLUSH: est.detector.flush,
+                C_THRESHOLD: est.detector.threshold,
+                C_RATE: est.detector.rate,
+                C_FORGETTING: est.filter.forgetting,
+                C_P0: est.filter.p0,
+                C_RLS_ALPHA: est._alpha,
+                C_EXC_KIND: est._excitation is not None,
+                C_WARM_DELAY: est.warmup.delay,
+            }
+        )
+    # else a ready ProbeEstimator: K̂ fixed, no update (C_ESTIMATE 0), no excitation, no
+    # warm-up (the zero counters make plan() see it ready, settled and not exploring)
     params = np.zeros(N_PARAMS)
     for slot, value in values.items():
         params[slot] = float(value)
@@ -1576,6 +1603,7 @@ class FusedTick:
         self.manip = manip
         #: the estimator's pass-through wrappers (outermost first) and the RLS they wrap
         self._layers, self._inner = _unwrap(manip.estimator)
+        self._rls = isinstance(self._inner, RecursiveLeastSquares)  # else a probe
         self._planner, self._estimator = manip.planner, manip.estimator
         robot = manip.robot
         self.state = FusedState(manip)
@@ -1614,9 +1642,14 @@ class FusedTick:
         return (
             type(planner) is QPPlanner
             and planner.compiled
-            and type(est) is RecursiveLeastSquares
-            and est._projection == "none"
-            and (est._excitation is None or type(est._excitation) is MultiSine)
+            and (
+                (
+                    type(est) is RecursiveLeastSquares
+                    and est._projection == "none"
+                    and (est._excitation is None or type(est._excitation) is MultiSine)
+                )
+                or type(est) is ProbeEstimator  # once ready: K̂ fixed
+            )
             and (robot.n_joints == 6 or robot.posture_gain == 0.0)
             and robot.n_joints >= 6
         )
@@ -1634,7 +1667,7 @@ class FusedTick:
             and m.bound._last_pose is not None
             and m.monitor._last_pose is not None
             and m.energy._last is not None
-            and est._reference is not None
+            and (est._reference is not None if self._rls else est.ready)
             and (m.trail._trail or m.trail._start is not None)
             and math.isfinite(m.bound.value)
         )
@@ -1643,10 +1676,9 @@ class FusedTick:
         """Take the state over from the readable parts."""
         self.state.load(self.manip)
         self.active = True
-        est = self._inner
-        # The filter works on the arrays themselves meanwhile (its uncertainty stays current).
-        est.filter.P = self.state.mats[M_P]
-        est.filter.theta = self.state.mats[M_THETA]
+        if self._rls:  # the filter works on the arrays meanwhile (its uncertainty stays current)
+            self._inner.filter.P = self.state.mats[M_P]
+            self._inner.filter.theta = self.state.mats[M_THETA]
 
     def _publish(self, K: np.ndarray) -> None:
         """Keep what the readable parts show in public current while the arrays hold the state:
@@ -1656,6 +1688,8 @@ class FusedTick:
         m.energy.energy = float(F[F_ENERGY])
         m.bound.value = float(F[F_VALUE])
         m.alpha = float(F[F_ALPHA])
+        if not self._rls:  # a probe's K̂ is fixed
+            return
         est._K = K
         est._updates = int(ints[I_UPDATES])
         est._explore_until = int(ints[I_EXPLORE_UNTIL])

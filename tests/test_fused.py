@@ -81,6 +81,45 @@ def test_fused_tick_commands_what_the_readable_tick_does(path: Path) -> None:
     assert carried >= 0.9 * moving, f"the fused path carried {carried} of {moving} ticks"
 
 
+def _probing(problem: sm.ManipulationProblem) -> sm.ManipulationProblem:
+    """The problem with the paper's probe estimator (a fixed K̂ after the probe)."""
+    return problem.replace(controller=problem.controller.replace(estimator={"kind": "probe"}))
+
+
+@pytest.mark.parametrize("name", ["triangle_goal_b", "regions", "flexible_hinge"])
+def test_fused_tick_with_the_probe_estimator(name: str) -> None:
+    """Once the probe is done (K̂ fixed, nothing to update), the fused tick runs the probe
+    estimator's controller, commanding what the readable tick does."""
+    problem = _probing(sm.load_problem(next(p for p in PROBLEMS if p.stem == name)))
+    episode = sm.simulate(problem, solver="daqp", stop_at_goal=False)
+    carried, _ = _replay(problem, episode, "daqp", 1e-9)
+    after_probe = int(np.sum(episode.status != "probing"))
+    assert carried >= 0.9 * after_probe, f"the fused path carried {carried} of {after_probe}"
+
+
+def test_a_wrapped_probe_estimate_keeps_the_fused_path() -> None:
+    """The campaign's estimate faults wrap the probe estimator too."""
+    problem = _probing(sm.load_problem(next(p for p in PROBLEMS if p.stem == "triangle_goal_b")))
+    episode = sm.simulate(problem, solver="daqp", stop_at_goal=False)
+
+    def wrapped() -> sm.StiffnessEstimator:
+        inner = sm.estimation.make_estimator(problem.controller)
+        return ScaledStiffnessEstimator(inner, 0.1, 500)
+
+    fast = _controller(problem, "daqp", fused_tick=True, estimator=wrapped())
+    slow = _controller(problem, "daqp", fused_tick=False, estimator=wrapped())
+    carried = 0
+    for k in range(len(episode)):
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        carried += fast.fused.active
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+    assert carried > 1000
+    assert fast.estimator.updates == slow.estimator.updates
+
+
 @pytest.mark.parametrize(
     "name", ["triangle_goal_b", pytest.param("membrane", marks=pytest.mark.slow)]
 )
@@ -328,7 +367,6 @@ def test_other_configurations_run_the_readable_tick() -> None:
     for change in (
         {"planning": {"compiled": False}},
         {"planning": {"planner": "potential"}},
-        {"estimator": {"kind": "probe"}},
         {"estimator": {"projection": "psd"}},
         {"excitation": {"kind": "prbs"}},
     ):

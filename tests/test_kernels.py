@@ -264,6 +264,19 @@ def test_psd_part_equals_the_reference(seed, negative):
     np.testing.assert_allclose(kernels.psd_part(K), expected, atol=1e-10 * np.abs(K).max())
 
 
+def test_psd_part_of_a_stiffness_with_a_tiny_negative_direction():
+    """An RLS K̂ on the triangle (symmetric part: one eigenvalue −0.025 beside 973): the clipped
+    direction only, everything else kept."""
+    rng = np.random.default_rng(7)
+    Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    values = np.array([-2.49e-2, 0.216, 0.328, 56.3, 545.0, 973.0])
+    K = (Q * values) @ Q.T + 0.3 * rng.normal(size=(6, 6)) * np.array([1, 1, 1, 0, 0, 0])
+    expected = sm.spatial.symmetric_psd_part(K)
+    got = kernels.psd_part(K)
+    np.testing.assert_allclose(got, expected, atol=1e-12 * 973.0)
+    assert np.linalg.eigvalsh(got).min() > -1e-12 * 973.0
+
+
 def _rls_reference(P, theta, x, residual, forgetting, p0):
     """RlsFilter.update as it was written before it became a kernel call."""
     Px = P @ x
