@@ -12,7 +12,7 @@ from __future__ import annotations
 import abc
 from collections import deque
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -482,7 +482,131 @@ class WarmupPolicy:
         return twist - (lost * WARMUP_RETURN_RATE) * pose
 
 
-class RecursiveLeastSquares(StiffnessEstimator):
+class IncrementEstimator(StiffnessEstimator):
+    """What the online estimators on pose and wrench increments share (RLS and tracking).
+
+    The filters (:class:`_Filters`), the warm-up (:class:`WarmupPolicy`), the change detector
+    (:class:`ChangeDetector`) and the schedule it drives: on a change the fit's covariance is
+    reset at once — K̂ must follow the new region for the limit's sake — and again once the
+    increments that straddle the change (the filters' window plus the lag) have passed, and the
+    estimator is :attr:`exploring` for ``estimator.settle`` seconds of updates. A subclass
+    builds its increments and its fit (``self.filter``, with ``reset()``), and calls
+    :meth:`_admit` with each increment's residual, then :meth:`_count` once it has fitted it.
+
+    Args:
+        config: controller settings (see :class:`RecursiveLeastSquares`).
+        alpha: length scale [m/rad] for weighing moments before K is known.
+    """
+
+    filter: Any  #: the fit; ``reset()`` on a change
+
+    def __init__(self, config: ControllerConfig, alpha: float = 0.05) -> None:
+        self._config = config
+        self._alpha = alpha
+        self._lag = max(1, round(config.estimator.lag / config.dt))
+        self._warmup = max(1, round(config.estimator.warmup / config.dt))
+        self._settle = max(1, round(config.estimator.settle / config.dt))
+        self._explore_until = 0  # update count until which the estimator is exploring
+        self._flush_until = -1  # update count at which the increments after a change are clean
+        self._filters = _Filters(config)
+        # Increments that mix both sides of a change: the sensor filter's window plus the lag.
+        self._flush = self._filters.window + self._lag
+        self.detector = ChangeDetector(  #: change detection
+            config.estimator.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
+        )
+        self.warmup = WarmupPolicy(config, self._lag)  #: the motion until ready
+        self.changes = 0  #: changes of the environment detected so far
+        self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
+        self._scale = 1.0 / np.array(
+            [config.excitation.amplitude] * 3 + [config.excitation.rotation] * 3
+        )
+        self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)  # as delivered
+        self._reference: pin.SE3 | None = None
+        self._pose_now = np.zeros(6)
+        self._residual = 0.0  # running mean square of the prediction residual [N²]
+        self._updates = 0
+        self._tick = 0
+        self._K = np.zeros((6, 6))
+        self._excitation: Excitation | None = make_excitation(
+            config.excitation.kind,
+            config.excitation.amplitude,
+            config.excitation.rotation,
+            config.dt,
+        )
+
+    @property
+    def ready(self) -> bool:
+        return self._updates >= self._warmup
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        return self._K
+
+    @property
+    def exploring(self) -> bool:
+        return self._updates < self._explore_until
+
+    @property
+    def settled(self) -> bool:
+        # Not in the first half of an exploration (the straddling data are out and K̂ has
+        # converged by the second), nor while the excitation is scaled down near the limit:
+        # then only the motion informs K̂, and only along itself.
+        converged = self._updates >= self._explore_until - self._settle // 2
+        excited = self._excitation is None or (
+            self._excitation_level >= 0.5 * self._config.excitation.floor
+        )
+        return self.ready and converged and excited
+
+    @property
+    def misfit(self) -> float:
+        """ρ: fraction of the recent wrench changes the estimate fails to predict, in [0, ~1]."""
+        return self.detector.misfit
+
+    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
+        """Update with this tick, then the :class:`WarmupPolicy`'s twist."""
+        self.update(pose, wrench)
+        earlier = self._readings[0] if len(self._readings) > self._lag else None
+        reading = np.array(wrench, dtype=float)
+        return self.warmup.twist(reading, earlier, self._pose_now, self.excitation_twist)
+
+    def _admit(self, y: np.ndarray, residual: np.ndarray) -> bool:
+        """Show one increment to the change detector, act on its verdict; fit it or not.
+
+        Args:
+            y: the wrench increment (6,).
+            residual: its part the current fit does not predict (6,).
+
+        Returns:
+            Whether to fit the increment (not the onset of a step of the wrench).
+        """
+        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
+        verdict = self.detector.observe(
+            y,
+            residual,
+            alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha,
+            ready=self.ready,
+            exploring=self.exploring,
+            fitting=self._updates > self._explore_until - self._settle // 2,
+        )
+        if verdict.reset:
+            self.filter.reset()
+        if verdict.change:
+            self._explore_until = self._updates + self._settle
+            self._flush_until = self._updates + self._flush
+            self.changes += 1
+        if verdict.skip:
+            return False  # a step of the wrench, not a stiffness: nothing to fit
+        if self._updates == self._flush_until:  # the data that straddled the change are out
+            self.filter.reset()
+        return True
+
+    def _count(self, residual: np.ndarray) -> None:
+        """One increment fitted: the running mean square of the residual, the update count."""
+        self._residual += 0.01 * (float(residual @ residual) - self._residual)
+        self._updates += 1
+
+
+class RecursiveLeastSquares(IncrementEstimator):
     r"""Online K from pose and wrench increments: an :class:`RlsFilter`, a
     :class:`ChangeDetector` and a :class:`WarmupPolicy`.
 
@@ -525,70 +649,11 @@ class RecursiveLeastSquares(StiffnessEstimator):
             raise InvalidArgumentError(
                 "projection", f"must be one of {self.PROJECTIONS}, got {projection!r}"
             )
-        self._config = config
+        super().__init__(config, alpha)
         self._projection = projection
-        self._alpha = alpha
-        self._lag = max(1, round(config.estimator.lag / config.dt))
-        self._warmup = max(1, round(config.estimator.warmup / config.dt))
-        self._settle = max(1, round(config.estimator.settle / config.dt))
-        self._explore_until = 0  # update count until which the estimator is exploring
-        self._flush_until = -1  # update count at which the increments after a change are clean
-        self._filters = _Filters(config)
-        # Increments that mix both sides of a change: the sensor filter's window plus the lag.
-        self._flush = self._filters.window + self._lag
         self.filter = RlsFilter(config.estimator.forgetting)  #: the least-squares fit
-        self.detector = ChangeDetector(  #: change detection
-            config.estimator.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
-        )
-        self.warmup = WarmupPolicy(config, self._lag)  #: the motion until ready
-        self.changes = 0  #: changes of the environment detected so far
-        self._excitation_level = 1.0  # running mean of the excitation's adaptive scale
-        self._scale = 1.0 / np.array(
-            [config.excitation.amplitude] * 3 + [config.excitation.rotation] * 3
-        )
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._lag + 1)
-        self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)  # as delivered
-        self._reference: pin.SE3 | None = None
-        self._pose_now = np.zeros(6)
         self._pose_filtered = np.zeros(6)
-        self._residual = 0.0  # running mean square of the prediction residual [N²]
-        self._updates = 0
-        self._tick = 0
-        self._K = np.zeros((6, 6))
-        self._excitation: Excitation | None = make_excitation(
-            config.excitation.kind,
-            config.excitation.amplitude,
-            config.excitation.rotation,
-            config.dt,
-        )
-
-    @property
-    def ready(self) -> bool:
-        return self._updates >= self._warmup
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        return self._K
-
-    @property
-    def exploring(self) -> bool:
-        return self._updates < self._explore_until
-
-    @property
-    def settled(self) -> bool:
-        # Not in the first half of an exploration (the straddling data are out and K̂ has
-        # converged by the second), nor while the excitation is scaled down near the limit:
-        # then only the motion informs K̂, and only along itself.
-        converged = self._updates >= self._explore_until - self._settle // 2
-        excited = self._excitation is None or (
-            self._excitation_level >= 0.5 * self._config.excitation.floor
-        )
-        return self.ready and converged and excited
-
-    @property
-    def misfit(self) -> float:
-        """ρ: fraction of the recent wrench changes the estimate fails to predict, in [0, ~1]."""
-        return self.detector.misfit
 
     @property
     def uncertainty(self) -> float:
@@ -607,13 +672,6 @@ class RecursiveLeastSquares(StiffnessEstimator):
         self._excitation_level += EXCITATION_RATE * (scale - self._excitation_level)
         return scale * self._excitation.twist(self._tick)
 
-    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
-        """Update with this tick, then the :class:`WarmupPolicy`'s twist."""
-        self.update(pose, wrench)
-        earlier = self._readings[0] if len(self._readings) > self._lag else None
-        reading = np.array(wrench, dtype=float)
-        return self.warmup.twist(reading, earlier, self._pose_now, self.excitation_twist)
-
     def update(self, pose: pin.SE3, wrench: np.ndarray) -> None:
         self._tick += 1
         if self._reference is None:
@@ -631,28 +689,10 @@ class RecursiveLeastSquares(StiffnessEstimator):
         if float(x @ x) < 1e-6:  # no information in this increment: do not wind up P
             return
         residual = self.filter.residual(x, y)
-        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
-        verdict = self.detector.observe(
-            y,
-            residual,
-            alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha,
-            ready=self.ready,
-            exploring=self.exploring,
-            fitting=self._updates > self._explore_until - self._settle // 2,
-        )
-        if verdict.reset:
-            self.filter.reset()
-        if verdict.change:
-            self._explore_until = self._updates + self._settle
-            self._flush_until = self._updates + self._flush
-            self.changes += 1
-        if verdict.skip:
-            return  # a step of the wrench, not a stiffness: nothing to fit
-        if self._updates == self._flush_until:  # the data that straddled the change are out
-            self.filter.reset()
+        if not self._admit(y, residual):
+            return
         self.filter.update(x, residual)
-        self._residual += 0.01 * (float(residual @ residual) - self._residual)
-        self._updates += 1
+        self._count(residual)
         K = self.filter.theta.T * self._scale  # K = (K S⁻¹) S
         if self._projection == "symmetric":
             K = 0.5 * (K + K.T)

@@ -38,7 +38,8 @@ prior p₁ I (:data:`GRADIENT_PRIOR`; a congruence C P C, C = diag(I, cI), keeps
 definite): K₁ is then a ridge-regularised gradient, zero until the data along the path say
 otherwise.
 
-**What is kept from RLS.** The same filters on pose and wrench
+**What is kept from RLS** (the shared base :class:`~safe_manip.estimation.IncrementEstimator`,
+one code path for both). The same filters on pose and wrench
 (:class:`~safe_manip.estimation._Filters`), the warm-up in place
 (:class:`~safe_manip.estimation.WarmupPolicy`), the change detector and its gate on wrench steps
 (:class:`~safe_manip.estimation.ChangeDetector`, fed with the 12-parameter model's residual; on
@@ -74,16 +75,12 @@ import pinocchio as pin
 from .config import ControllerConfig
 from .estimation import (
     EXCITATION_RATE,
-    FIT_TIME_CONSTANT,
-    ChangeDetector,
-    StiffnessEstimator,
-    WarmupPolicy,
-    _Filters,
+    IncrementEstimator,
     _MovingAverage,
     motion_increment,
     small_motion,
 )
-from .exploration import Excitation, adaptive_scale, make_excitation
+from .exploration import adaptive_scale
 from .spatial import stiffness_alpha
 
 #: Prior covariance p₁ of the gradient's parameters (in the filter's units).
@@ -192,7 +189,7 @@ class PathRls:
         self.theta[6:] = 0.0
 
 
-class TrackingEstimator(StiffnessEstimator):
+class TrackingEstimator(IncrementEstimator):
     """Online K that follows a stiffness changing along the path (the module's maths).
 
     Same interface and inputs as :class:`~safe_manip.estimation.RecursiveLeastSquares`
@@ -207,70 +204,20 @@ class TrackingEstimator(StiffnessEstimator):
     """
 
     def __init__(self, config: ControllerConfig, alpha: float = 0.05) -> None:
-        self._config = config
-        self._alpha = alpha
-        self._lag = max(1, round(config.estimator.lag / config.dt))
-        self._warmup = max(1, round(config.estimator.warmup / config.dt))
-        self._settle = max(1, round(config.estimator.settle / config.dt))
-        self._explore_until = 0
-        self._flush_until = -1
-        self._filters = _Filters(config)
+        super().__init__(config, alpha)
+        self.filter = PathRls()
         self._path_filters = (
             _MovingAverage(config.safety.sensor_filter_window, 1),
             _MovingAverage(config.estimator.filter_window, 1),
         )
-        self._flush = self._filters.window + self._lag
-        self.filter = PathRls()
-        self.detector = ChangeDetector(
-            config.estimator.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
-        )
-        self.warmup = WarmupPolicy(config, self._lag)
-        self.changes = 0
-        self._excitation_level = 1.0
-        self._scale = 1.0 / np.array(
-            [config.excitation.amplitude] * 3 + [config.excitation.rotation] * 3
-        )
         self._history: deque[tuple[np.ndarray, np.ndarray, float]] = deque(maxlen=self._lag + 1)
-        self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)
         self._poses: deque[np.ndarray] = deque(maxlen=DIRECTION_TICKS + 1)
         self._direction = np.zeros(6)
         self._path = 0.0  # σ-coordinate of the raw pose now [amplitudes]
         self._centre = 0.0  # path coordinate where σ = 0 [amplitudes]
-        self._reference: pin.SE3 | None = None
-        self._pose_now = np.zeros(6)
-        self._residual = 0.0
         self._residual_axes = np.zeros(6)  # running mean square of each output's residual
         self._estimates: deque[np.ndarray] = deque(maxlen=DRIFT_TICKS // 10 + 1)
         self._band = np.ones(6)
-        self._updates = 0
-        self._tick = 0
-        self._K = np.zeros((6, 6))
-        self._excitation: Excitation | None = make_excitation(
-            config.excitation.kind,
-            config.excitation.amplitude,
-            config.excitation.rotation,
-            config.dt,
-        )
-
-    @property
-    def ready(self) -> bool:
-        return self._updates >= self._warmup
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        return self._K
-
-    @property
-    def exploring(self) -> bool:
-        return self._updates < self._explore_until
-
-    @property
-    def settled(self) -> bool:
-        converged = self._updates >= self._explore_until - self._settle // 2
-        excited = self._excitation is None or (
-            self._excitation_level >= 0.5 * self._config.excitation.floor
-        )
-        return self.ready and converged and excited
 
     @property
     def uncertainty(self) -> float:
@@ -314,12 +261,6 @@ class TrackingEstimator(StiffnessEstimator):
         self._excitation_level += EXCITATION_RATE * (scale - self._excitation_level)
         return scale * self._excitation.twist(self._tick)
 
-    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
-        self.update(pose, wrench)
-        earlier = self._readings[0] if len(self._readings) > self._lag else None
-        reading = np.array(wrench, dtype=float)
-        return self.warmup.twist(reading, earlier, self._pose_now, self.excitation_twist)
-
     def _advance_path(self, scaled: np.ndarray) -> float:
         """Path coordinate of the pose now: s += u·Δz, u the direction of the net motion."""
         if self._poses:
@@ -361,25 +302,8 @@ class TrackingEstimator(StiffnessEstimator):
         sigma = (0.5 * (path_filtered + old_path) - self._centre) / PATH_SCALE
         phi = self.filter.regressor(x, sigma)
         residual = self.filter.residual(phi, y)
-        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
-        verdict = self.detector.observe(
-            y,
-            residual,
-            alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha,
-            ready=self.ready,
-            exploring=self.exploring,
-            fitting=self._updates > self._explore_until - self._settle // 2,
-        )
-        if verdict.reset:
-            self.filter.reset()
-        if verdict.change:
-            self._explore_until = self._updates + self._settle
-            self._flush_until = self._updates + self._flush
-            self.changes += 1
-        if verdict.skip:
+        if not self._admit(y, residual):
             return
-        if self._updates == self._flush_until:
-            self.filter.reset()
         travel = abs(path_filtered - self._history[-2][2]) if len(self._history) > 1 else 0.0
         forgetting = self._config.estimator.forgetting * float(np.exp(-travel / TRAVEL_MEMORY))
         theta, P = self.filter.theta.copy(), self.filter.P.copy()
@@ -388,9 +312,8 @@ class TrackingEstimator(StiffnessEstimator):
             self.filter.theta, self.filter.P = theta, P  # never publish a non-finite K̂
             self.filter.reset()
             return
-        self._residual += 0.01 * (float(residual @ residual) - self._residual)
         self._residual_axes += 0.01 * (residual**2 - self._residual_axes)
-        self._updates += 1
+        self._count(residual)
 
     def _estimate(self) -> np.ndarray:
         K = self.filter.theta[:6].T * self._scale
