@@ -118,6 +118,37 @@ def axis_errors(estimate: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.linalg.norm(d[:, None] * (estimate - true) * d, axis=0) / scale
 
 
+def conservative_part(K: np.ndarray, moment: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    r"""The stiffness of a conservative field nearest to K̂ (6, 6), entry variances weighing.
+
+    For a wrench that is minus the gradient of an energy, in this package's coordinates (a
+    twist about the gripper point in world axes, the moment about that point), the stiffness is
+    symmetric but for the rotational block, whose skew part is the moment's cross-product
+    matrix (a Lie bracket; Howard, Žefran & Kumar 1998):
+
+    .. math::
+
+        K - K^T = \begin{bmatrix} 0 & 0 \\ 0 & [m]_\times \end{bmatrix}.
+
+    (``tests/test_tracking.py`` checks it on the simulator's K.) With A = K̂ − ½[0, 0; 0, [m]×]
+    the estimate of the symmetric part, each pair A_ij, A_ji is replaced by its
+    inverse-variance weighted mean: an entry the data determine well (the moment per motion
+    along the path, say) fixes its transpose (the force per rotation, which only the small
+    excitation informs).
+
+    Args:
+        K: the estimate K̂ (6, 6).
+        moment: the moment m (3,) [N·m] about the gripper point, world axes.
+        variance: the variance of each entry of K̂ (6, 6), > 0.
+    """
+    skew = np.zeros((6, 6))
+    m = np.asarray(moment, dtype=float)
+    skew[3:, 3:] = [[0.0, -m[2], m[1]], [m[2], 0.0, -m[0]], [-m[1], m[0], 0.0]]
+    A = K - 0.5 * skew
+    weight = 1.0 / variance
+    return (A * weight + A.T * weight.T) / (weight + weight.T) + 0.5 * skew
+
+
 class PathRls:
     r"""Multi-output RLS on y = Θ₀ᵀ x + σ Θ₁ᵀ x: a stiffness linear in the path coordinate σ.
 
@@ -317,6 +348,14 @@ class TrackingEstimator(IncrementEstimator):
 
     def _estimate(self) -> np.ndarray:
         K = self.filter.theta[:6].T * self._scale
+        if not np.all(np.isfinite(K)):
+            return self._K
+        moment = self._history[-1][1][3:] if self._history else np.zeros(3)
+        variance = (
+            np.where(self._residual_axes > 0.0, self._residual_axes, 1.0)[:, None]
+            * (np.clip(np.diag(self.filter.P)[:6], 1e-300, None) * self._scale**2)[None, :]
+        )
+        K = conservative_part(K, moment, variance)
         if not np.all(np.isfinite(K)):
             return self._K
         return np.ascontiguousarray(K)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import random_pose
 
 import safe_manip as sm
 from safe_manip.estimation import RecursiveLeastSquares, stiffness_error
@@ -22,7 +23,7 @@ from safe_manip.exploration import MultiSine
 from safe_manip.loop import ClosedLoop, TickRecord
 from safe_manip.simulation import EpisodeRecorder
 from safe_manip.spatial import stiffness_alpha
-from safe_manip.tracking import PathRls, TrackingEstimator, axis_errors
+from safe_manip.tracking import PathRls, TrackingEstimator, axis_errors, conservative_part
 
 KIND = os.environ.get("SAFE_MANIP_TRACKING_KIND", "tracking")
 SETTLED = (sm.Status.NORMAL.value, sm.Status.LIMIT_ACTIVE.value, sm.Status.GOAL_REACHED.value)
@@ -67,6 +68,44 @@ def test_path_rls_identifies_k_and_its_derivative_along_the_path():
         rls.update(phi, rls.residual(phi, y), 1.0)
     np.testing.assert_allclose(rls.theta[:6].T, K0, atol=1e-6)
     np.testing.assert_allclose(rls.theta[6:].T, K1, atol=1e-6)
+
+
+def _cross(m: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -m[2], m[1]], [m[2], 0.0, -m[0]], [-m[1], m[0], 0.0]])
+
+
+@pytest.mark.parametrize("name", ["triangle_goal_a", "membrane", "regions", "flexible_hinge"])
+def test_a_conservative_field_is_symmetric_but_for_the_moment(name):
+    """K − Kᵀ = [0, 0; 0, [m]×] on the simulator's K at random poses (relative 1e-9): the
+    identity :func:`conservative_part` builds on."""
+    environment = sm.load_problem(f"problems/{name}.toml").environment
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        pose = random_pose(rng, scale=0.02, angle=0.2)
+        w, K = environment.wrench_and_stiffness(pose)
+        skew = np.zeros((6, 6))
+        skew[3:, 3:] = _cross(w[3:])
+        assert np.abs(K - K.T - skew).max() <= 1e-9 * max(np.abs(K).max(), 1.0)
+
+
+def test_the_conservative_part_keeps_a_conservative_k_and_weighs_the_pair():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 6))
+    m = rng.normal(size=3)
+    skew = np.zeros((6, 6))
+    skew[3:, 3:] = _cross(m)
+    K = A + A.T + 0.5 * skew  # conservative: K − Kᵀ = [0, 0; 0, [m]×]
+    variance = rng.uniform(0.1, 10.0, size=(6, 6))
+    np.testing.assert_allclose(conservative_part(K, m, variance), K, atol=1e-12)
+    # A wrong entry whose variance is large gives way to its well-known transpose.
+    wrong = K.copy()
+    wrong[2, 4] += 5.0
+    variance = np.ones((6, 6))
+    variance[2, 4] = 1e6
+    fixed = conservative_part(wrong, m, variance)
+    np.testing.assert_allclose(fixed - fixed.T, skew, atol=1e-12)
+    assert abs(fixed[2, 4] - K[2, 4]) < 1e-4
+    assert np.allclose(fixed[4, 2], K[4, 2], atol=1e-4)
 
 
 # A synthetic wrench field whose stiffness changes along x: w(ζ) = −A ζ − ½ (gᵀζ) B ζ.
