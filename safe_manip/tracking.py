@@ -50,6 +50,31 @@ the limit leaves room for, and the safety layer bounds every motion whatever K̂
 the limit still informs K̂ along the directions the limit allows. A non-finite update is never
 published: K̂ keeps its last finite value.
 
+**A conservative field.** An elastic environment's wrench is minus the gradient of an energy,
+so its stiffness is symmetric but for the rotational block, whose skew part is [m]×
+(:func:`conservative_part`). K̂ is projected on that set each tick, each pair K_ij, K_ji weighed
+by its variance: while the robot moves, the increments along the path are ~25 times the filtered
+excitation's, so the wrench per motion along the path is well measured and fixes its transpose,
+the response to a rotation, which only the excitation informs (on the membrane the force along
+the normal per rotation was 68 % of the largest coupling off at the goal, its transpose under 1 %).
+
+**What limits it (measured on the shipped problems, scripts/estimation_table.py).** Not the
+sensor noise: replayed with the noise-free wrench, the errors are within a few points of the
+noisy ones. Not the filters' delay as such: K at the filtered pose, ~100 ticks behind, is 14 %
+(triangle A) and 5 % (membrane) off the K now, and a line through the true K of 5–10 mm back
+predicts the K now within 5 %. It is the rotational block, which changes most along these
+paths (k_θz triples on triangle A, the membrane's k_θ falls by 60 % as the normal force grows
+on the stylus' lever) and which only the rotational excitation informs: the 200-sample average
+passes 0.76, 0.50 and 0.23 of its 2, 3 and 4 Hz, the filtered excitation is ~0.1 amplitude
+per increment against ~2.4 along the path, and the six sines, 1 Hz apart, need ~1 s of data to
+be told apart where the motion lasts 0.65–0.75 s. A batch fit of the same model on the
+noise-free data of 0.2–0.4 s is worse still (ill-conditioned); the prior on K₁ and the
+forgetting are what keep the recursive fit usable, and no setting of them (p₁ 0.3–10⁴, travel
+memory 60 amplitudes to ∞) gets triangle A below 24 % while moving or α̂ within 17 %. On
+``regions.toml`` α̂'s worst tick (85 %) is the first after the guard's hold at the hinge's
+snap-in, 3 ms after the true K stepped, before the filtered readings can show it; elsewhere α̂
+is within 13 %.
+
 **Uncertainty.** :attr:`TrackingEstimator.uncertainty_band` b (6,) bounds the per-axis relative
 error e_j = ‖D(K̂ − K)D e_j‖ / ‖DKD‖_F (:func:`axis_errors`, D of
 :func:`~safe_manip.estimation.stiffness_error`, with α̂ for α): the column of the D-scaled K that
@@ -59,7 +84,11 @@ answers a motion along axis j. It adds in quadrature
   i's residual, n_c the filters' window (the residual is correlated over it, so the RLS's
   independent-sample P would be n_c times too optimistic);
 - the drift part, ‖D(K̂ − K̂_{−T})D e_j‖ with T = :data:`DRIFT_TICKS`: how far K̂ moved while its
-  data aged — what a tracker still lags by is of that order,
+  data aged — what a tracker still lags by is of that order;
+- the lead part, ‖S(ζ − ζ̄)‖ / :data:`TRAVEL_MEMORY` · ‖DK̂D e_j‖: the filtered data lag the pose
+  now by the lead ζ − ζ̄, and over TRAVEL_MEMORY of travel K may change by its own size (the
+  premise of the forgetting). Without it the band missed the first ~250 ms of every motion on
+  the hinge (coverage 82 %), where K̂ has not yet seen the motion the pose has made,
 
 times κ = :data:`BAND_FACTOR`, set once for all problems (the closed-loop coverage is measured in
 ``tests/test_tracking.py`` and ``scripts/estimation_table.py``). :attr:`uncertainty` is ‖b‖.
@@ -266,8 +295,9 @@ class TrackingEstimator(IncrementEstimator):
             self._band = np.ones(6)
             return
         d = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
-        size = float(np.linalg.norm(d[:, None] * K * d))
-        if size <= 1e-12:
+        DKD = d[:, None] * K * d
+        size = float(np.linalg.norm(DKD))
+        if size <= 1e-12 or not self._history:
             self._band = np.ones(6)
             return
         # Statistical part: var K_ij = σ_i² P_jj S_j², increments correlated over ``lag``.
@@ -277,7 +307,11 @@ class TrackingEstimator(IncrementEstimator):
         if self._tick % 10 == 0 or not self._estimates:
             self._estimates.append(K.copy())
         drift = np.linalg.norm(d[:, None] * (K - self._estimates[0]) * d, axis=0)
-        band = BAND_FACTOR * np.sqrt(stat**2 + drift**2) / size
+        # Lead part: the data lag the pose now by the lead; over TRAVEL_MEMORY of travel K may
+        # change by its own size (the forgetting's premise), over the lead by that share.
+        lead = self._scale * motion_increment(self._pose_now, self._history[-1][0])
+        ahead = float(np.linalg.norm(lead)) / TRAVEL_MEMORY * np.linalg.norm(DKD, axis=0)
+        band = BAND_FACTOR * np.sqrt(stat**2 + drift**2 + ahead**2) / size
         self._band = np.where(np.isfinite(band), np.minimum(band, 10.0), 10.0)
 
     def excitation_twist(self, limit_gap: float) -> np.ndarray:

@@ -240,29 +240,33 @@ def test_goal_b_tracks_k_while_moving_and_while_held_at_the_limit():
     assert run["errors"][-1] <= 0.10
 
 
-@pytest.mark.parametrize("name", ["triangle_goal_a", "triangle_goal_b", "membrane"])
+@pytest.mark.parametrize(
+    "name", ["triangle_goal_a", "triangle_goal_b", "membrane", "line_spring", "flexible_hinge"]
+)
 def test_the_band_is_calibrated_in_closed_loop(name):
     """The true per-axis error lies in the band in >= 90 % of the settled ticks, and in far
-    fewer for a band 10× too small (the test can tell a calibrated band from a bad one)."""
+    fewer for a band 10× too small (the test can tell a calibrated band from a bad one). The
+    hinge needs the band's lead part (82 % without it: the first ~250 ms of the motion)."""
     run = _run(name)
     assert _coverage(run) >= 0.9
     assert _coverage(run, 0.1) < 0.9
 
 
+def _missed(reason: str) -> pytest.MarkDecorator:
+    return pytest.mark.xfail(strict=True, reason=f"missed: {reason}")
+
+
 @pytest.mark.parametrize(
     "name",
     [
+        pytest.param("triangle_goal_a", marks=_missed("median 26 % while moving, 25 % at the end")),
+        pytest.param("membrane", marks=_missed("38 % at the end (13 % while moving is met)")),
+        "line_spring",  # 10.6 % at the end before the conservative part
+        "flexible_hinge",
+        pytest.param("regions", marks=pytest.mark.slow),
+        pytest.param("panda_hinge", marks=pytest.mark.slow),
         pytest.param(
-            "triangle_goal_a",
-            marks=pytest.mark.xfail(
-                strict=True, reason="missed: median 30 % while moving, 32 % at the end"
-            ),
-        ),
-        pytest.param(
-            "membrane",
-            marks=pytest.mark.xfail(
-                strict=True, reason="missed: median 16 % while moving, 63 % at the end"
-            ),
+            "ur5_membrane", marks=[pytest.mark.slow, _missed("38 % at the end, as the membrane")]
         ),
     ],
 )
@@ -275,16 +279,39 @@ def test_issue_targets_while_moving_and_at_the_end(name):
 @pytest.mark.parametrize(
     "name",
     [
+        pytest.param("triangle_goal_a", marks=_missed("α̂ off by 21 % at worst")),
+        pytest.param("triangle_goal_b", marks=_missed("α̂ off by 21 % at worst")),
+        pytest.param("membrane", marks=_missed("α̂ off by 40 % at worst")),
+        "line_spring",
+        "flexible_hinge",
         pytest.param(
-            name,
-            marks=pytest.mark.xfail(strict=True, reason="missed: α̂ off by 21–40 % at worst"),
-        )
-        for name in ("triangle_goal_a", "triangle_goal_b", "membrane")
+            "regions",
+            marks=[
+                pytest.mark.slow,
+                _missed(
+                    "85 % on one tick: the first after the guard's hold at the hinge's snap-in, "
+                    "3 ms after the true K stepped (13 % at worst elsewhere)"
+                ),
+            ],
+        ),
     ],
 )
 def test_issue_target_alpha_within_10_percent_at_every_settled_tick(name):
     run = _run(name)
     assert np.max(run["alpha"][run["settled"]]) <= 0.10
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param("triangle_goal_a", marks=_missed("membrane, unknown")),
+        pytest.param("triangle_goal_b", marks=_missed("membrane, unknown, unknown")),
+    ],
+)
+def test_the_triangle_opens_no_spurious_region(name):
+    """One environment, one region (the atlas classifies K̂ while moving: 25 % off is
+    'unknown')."""
+    assert len(_run(name)["episode"].atlas.labels) == 1
 
 
 @pytest.mark.slow
