@@ -38,7 +38,8 @@ prior p₁ I (:data:`GRADIENT_PRIOR`; a congruence C P C, C = diag(I, cI), keeps
 definite): K₁ is then a ridge-regularised gradient, zero until the data along the path say
 otherwise.
 
-**What is kept from RLS.** The same filters on pose and wrench
+**What is kept from RLS** (the shared base :class:`~safe_manip.estimation.IncrementEstimator`,
+one code path for both). The same filters on pose and wrench
 (:class:`~safe_manip.estimation._Filters`), the warm-up in place
 (:class:`~safe_manip.estimation.WarmupPolicy`), the change detector and its gate on wrench steps
 (:class:`~safe_manip.estimation.ChangeDetector`, fed with the 12-parameter model's residual; on
@@ -49,6 +50,31 @@ the limit leaves room for, and the safety layer bounds every motion whatever K̂
 the limit still informs K̂ along the directions the limit allows. A non-finite update is never
 published: K̂ keeps its last finite value.
 
+**A conservative field.** An elastic environment's wrench is minus the gradient of an energy,
+so its stiffness is symmetric but for the rotational block, whose skew part is [m]×
+(:func:`conservative_part`). K̂ is projected on that set each tick, each pair K_ij, K_ji weighed
+by its variance: while the robot moves, the increments along the path are ~25 times the filtered
+excitation's, so the wrench per motion along the path is well measured and fixes its transpose,
+the response to a rotation, which only the excitation informs (on the membrane the force along
+the normal per rotation was 68 % of the largest coupling off at the goal, its transpose under 1 %).
+
+**What limits it (measured on the shipped problems, scripts/estimation_table.py).** Not the
+sensor noise: replayed with the noise-free wrench, the errors are within a few points of the
+noisy ones. Not the filters' delay as such: K at the filtered pose, ~100 ticks behind, is 14 %
+(triangle A) and 5 % (membrane) off the K now, and a line through the true K of 5–10 mm back
+predicts the K now within 5 %. It is the rotational block, which changes most along these
+paths (k_θz triples on triangle A, the membrane's k_θ falls by 60 % as the normal force grows
+on the stylus' lever) and which only the rotational excitation informs: the 200-sample average
+passes 0.76, 0.50 and 0.23 of its 2, 3 and 4 Hz, the filtered excitation is ~0.1 amplitude
+per increment against ~2.4 along the path, and the six sines, 1 Hz apart, need ~1 s of data to
+be told apart where the motion lasts 0.65–0.75 s. A batch fit of the same model on the
+noise-free data of 0.2–0.4 s is worse still (ill-conditioned); the prior on K₁ and the
+forgetting are what keep the recursive fit usable, and no setting of them (p₁ 0.3–10⁴, travel
+memory 60 amplitudes to ∞) gets triangle A below 24 % while moving or α̂ within 17 %. On
+``regions.toml`` α̂'s worst tick (85 %) is the first after the guard's hold at the hinge's
+snap-in, 3 ms after the true K stepped, before the filtered readings can show it; elsewhere α̂
+is within 13 %.
+
 **Uncertainty.** :attr:`TrackingEstimator.uncertainty_band` b (6,) bounds the per-axis relative
 error e_j = ‖D(K̂ − K)D e_j‖ / ‖DKD‖_F (:func:`axis_errors`, D of
 :func:`~safe_manip.estimation.stiffness_error`, with α̂ for α): the column of the D-scaled K that
@@ -58,7 +84,11 @@ answers a motion along axis j. It adds in quadrature
   i's residual, n_c the filters' window (the residual is correlated over it, so the RLS's
   independent-sample P would be n_c times too optimistic);
 - the drift part, ‖D(K̂ − K̂_{−T})D e_j‖ with T = :data:`DRIFT_TICKS`: how far K̂ moved while its
-  data aged — what a tracker still lags by is of that order,
+  data aged — what a tracker still lags by is of that order;
+- the lead part, ‖S(ζ − ζ̄)‖ / :data:`TRAVEL_MEMORY` · ‖DK̂D e_j‖: the filtered data lag the pose
+  now by the lead ζ − ζ̄, and over TRAVEL_MEMORY of travel K may change by its own size (the
+  premise of the forgetting). Without it the band missed the first ~250 ms of every motion on
+  the hinge (coverage 82 %), where K̂ has not yet seen the motion the pose has made,
 
 times κ = :data:`BAND_FACTOR`, set once for all problems (the closed-loop coverage is measured in
 ``tests/test_tracking.py`` and ``scripts/estimation_table.py``). :attr:`uncertainty` is ‖b‖.
@@ -74,16 +104,12 @@ import pinocchio as pin
 from .config import ControllerConfig
 from .estimation import (
     EXCITATION_RATE,
-    FIT_TIME_CONSTANT,
-    ChangeDetector,
-    StiffnessEstimator,
-    WarmupPolicy,
-    _Filters,
+    IncrementEstimator,
     _MovingAverage,
     motion_increment,
     small_motion,
 )
-from .exploration import Excitation, adaptive_scale, make_excitation
+from .exploration import adaptive_scale
 from .spatial import stiffness_alpha
 
 #: Prior covariance p₁ of the gradient's parameters (in the filter's units).
@@ -119,6 +145,37 @@ def axis_errors(estimate: np.ndarray, true: np.ndarray) -> np.ndarray:
     d = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
     scale = max(float(np.linalg.norm(d[:, None] * true * d)), 1e-12)
     return np.linalg.norm(d[:, None] * (estimate - true) * d, axis=0) / scale
+
+
+def conservative_part(K: np.ndarray, moment: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    r"""The stiffness of a conservative field nearest to K̂ (6, 6), entry variances weighing.
+
+    For a wrench that is minus the gradient of an energy, in this package's coordinates (a
+    twist about the gripper point in world axes, the moment about that point), the stiffness is
+    symmetric but for the rotational block, whose skew part is the moment's cross-product
+    matrix (a Lie bracket; Howard, Žefran & Kumar 1998):
+
+    .. math::
+
+        K - K^T = \begin{bmatrix} 0 & 0 \\ 0 & [m]_\times \end{bmatrix}.
+
+    (``tests/test_tracking.py`` checks it on the simulator's K.) With A = K̂ − ½[0, 0; 0, [m]×]
+    the estimate of the symmetric part, each pair A_ij, A_ji is replaced by its
+    inverse-variance weighted mean: an entry the data determine well (the moment per motion
+    along the path, say) fixes its transpose (the force per rotation, which only the small
+    excitation informs).
+
+    Args:
+        K: the estimate K̂ (6, 6).
+        moment: the moment m (3,) [N·m] about the gripper point, world axes.
+        variance: the variance of each entry of K̂ (6, 6), > 0.
+    """
+    skew = np.zeros((6, 6))
+    m = np.asarray(moment, dtype=float)
+    skew[3:, 3:] = [[0.0, -m[2], m[1]], [m[2], 0.0, -m[0]], [-m[1], m[0], 0.0]]
+    A = K - 0.5 * skew
+    weight = 1.0 / variance
+    return (A * weight + A.T * weight.T) / (weight + weight.T) + 0.5 * skew
 
 
 class PathRls:
@@ -192,7 +249,7 @@ class PathRls:
         self.theta[6:] = 0.0
 
 
-class TrackingEstimator(StiffnessEstimator):
+class TrackingEstimator(IncrementEstimator):
     """Online K that follows a stiffness changing along the path (the module's maths).
 
     Same interface and inputs as :class:`~safe_manip.estimation.RecursiveLeastSquares`
@@ -207,70 +264,20 @@ class TrackingEstimator(StiffnessEstimator):
     """
 
     def __init__(self, config: ControllerConfig, alpha: float = 0.05) -> None:
-        self._config = config
-        self._alpha = alpha
-        self._lag = max(1, round(config.estimator.lag / config.dt))
-        self._warmup = max(1, round(config.estimator.warmup / config.dt))
-        self._settle = max(1, round(config.estimator.settle / config.dt))
-        self._explore_until = 0
-        self._flush_until = -1
-        self._filters = _Filters(config)
+        super().__init__(config, alpha)
+        self.filter = PathRls()
         self._path_filters = (
             _MovingAverage(config.safety.sensor_filter_window, 1),
             _MovingAverage(config.estimator.filter_window, 1),
         )
-        self._flush = self._filters.window + self._lag
-        self.filter = PathRls()
-        self.detector = ChangeDetector(
-            config.estimator.change_threshold, min(1.0, config.dt / FIT_TIME_CONSTANT), self._flush
-        )
-        self.warmup = WarmupPolicy(config, self._lag)
-        self.changes = 0
-        self._excitation_level = 1.0
-        self._scale = 1.0 / np.array(
-            [config.excitation.amplitude] * 3 + [config.excitation.rotation] * 3
-        )
         self._history: deque[tuple[np.ndarray, np.ndarray, float]] = deque(maxlen=self._lag + 1)
-        self._readings: deque[np.ndarray] = deque(maxlen=self._lag + 1)
         self._poses: deque[np.ndarray] = deque(maxlen=DIRECTION_TICKS + 1)
         self._direction = np.zeros(6)
         self._path = 0.0  # σ-coordinate of the raw pose now [amplitudes]
         self._centre = 0.0  # path coordinate where σ = 0 [amplitudes]
-        self._reference: pin.SE3 | None = None
-        self._pose_now = np.zeros(6)
-        self._residual = 0.0
         self._residual_axes = np.zeros(6)  # running mean square of each output's residual
         self._estimates: deque[np.ndarray] = deque(maxlen=DRIFT_TICKS // 10 + 1)
         self._band = np.ones(6)
-        self._updates = 0
-        self._tick = 0
-        self._K = np.zeros((6, 6))
-        self._excitation: Excitation | None = make_excitation(
-            config.excitation.kind,
-            config.excitation.amplitude,
-            config.excitation.rotation,
-            config.dt,
-        )
-
-    @property
-    def ready(self) -> bool:
-        return self._updates >= self._warmup
-
-    @property
-    def stiffness(self) -> np.ndarray:
-        return self._K
-
-    @property
-    def exploring(self) -> bool:
-        return self._updates < self._explore_until
-
-    @property
-    def settled(self) -> bool:
-        converged = self._updates >= self._explore_until - self._settle // 2
-        excited = self._excitation is None or (
-            self._excitation_level >= 0.5 * self._config.excitation.floor
-        )
-        return self.ready and converged and excited
 
     @property
     def uncertainty(self) -> float:
@@ -288,8 +295,9 @@ class TrackingEstimator(StiffnessEstimator):
             self._band = np.ones(6)
             return
         d = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
-        size = float(np.linalg.norm(d[:, None] * K * d))
-        if size <= 1e-12:
+        DKD = d[:, None] * K * d
+        size = float(np.linalg.norm(DKD))
+        if size <= 1e-12 or not self._history:
             self._band = np.ones(6)
             return
         # Statistical part: var K_ij = σ_i² P_jj S_j², increments correlated over ``lag``.
@@ -299,7 +307,11 @@ class TrackingEstimator(StiffnessEstimator):
         if self._tick % 10 == 0 or not self._estimates:
             self._estimates.append(K.copy())
         drift = np.linalg.norm(d[:, None] * (K - self._estimates[0]) * d, axis=0)
-        band = BAND_FACTOR * np.sqrt(stat**2 + drift**2) / size
+        # Lead part: the data lag the pose now by the lead; over TRAVEL_MEMORY of travel K may
+        # change by its own size (the forgetting's premise), over the lead by that share.
+        lead = self._scale * motion_increment(self._pose_now, self._history[-1][0])
+        ahead = float(np.linalg.norm(lead)) / TRAVEL_MEMORY * np.linalg.norm(DKD, axis=0)
+        band = BAND_FACTOR * np.sqrt(stat**2 + drift**2 + ahead**2) / size
         self._band = np.where(np.isfinite(band), np.minimum(band, 10.0), 10.0)
 
     def excitation_twist(self, limit_gap: float) -> np.ndarray:
@@ -313,12 +325,6 @@ class TrackingEstimator(StiffnessEstimator):
         scale = max(scale, LIMIT_FLOOR * adaptive_scale(band, band, uncertainty, floor))
         self._excitation_level += EXCITATION_RATE * (scale - self._excitation_level)
         return scale * self._excitation.twist(self._tick)
-
-    def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
-        self.update(pose, wrench)
-        earlier = self._readings[0] if len(self._readings) > self._lag else None
-        reading = np.array(wrench, dtype=float)
-        return self.warmup.twist(reading, earlier, self._pose_now, self.excitation_twist)
 
     def _advance_path(self, scaled: np.ndarray) -> float:
         """Path coordinate of the pose now: s += u·Δz, u the direction of the net motion."""
@@ -361,25 +367,8 @@ class TrackingEstimator(StiffnessEstimator):
         sigma = (0.5 * (path_filtered + old_path) - self._centre) / PATH_SCALE
         phi = self.filter.regressor(x, sigma)
         residual = self.filter.residual(phi, y)
-        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
-        verdict = self.detector.observe(
-            y,
-            residual,
-            alpha if np.isfinite(alpha) and alpha > 0.0 else self._alpha,
-            ready=self.ready,
-            exploring=self.exploring,
-            fitting=self._updates > self._explore_until - self._settle // 2,
-        )
-        if verdict.reset:
-            self.filter.reset()
-        if verdict.change:
-            self._explore_until = self._updates + self._settle
-            self._flush_until = self._updates + self._flush
-            self.changes += 1
-        if verdict.skip:
+        if not self._admit(y, residual):
             return
-        if self._updates == self._flush_until:
-            self.filter.reset()
         travel = abs(path_filtered - self._history[-2][2]) if len(self._history) > 1 else 0.0
         forgetting = self._config.estimator.forgetting * float(np.exp(-travel / TRAVEL_MEMORY))
         theta, P = self.filter.theta.copy(), self.filter.P.copy()
@@ -388,12 +377,19 @@ class TrackingEstimator(StiffnessEstimator):
             self.filter.theta, self.filter.P = theta, P  # never publish a non-finite K̂
             self.filter.reset()
             return
-        self._residual += 0.01 * (float(residual @ residual) - self._residual)
         self._residual_axes += 0.01 * (residual**2 - self._residual_axes)
-        self._updates += 1
+        self._count(residual)
 
     def _estimate(self) -> np.ndarray:
         K = self.filter.theta[:6].T * self._scale
+        if not np.all(np.isfinite(K)):
+            return self._K
+        moment = self._history[-1][1][3:] if self._history else np.zeros(3)
+        variance = (
+            np.where(self._residual_axes > 0.0, self._residual_axes, 1.0)[:, None]
+            * (np.clip(np.diag(self.filter.P)[:6], 1e-300, None) * self._scale**2)[None, :]
+        )
+        K = conservative_part(K, moment, variance)
         if not np.all(np.isfinite(K)):
             return self._K
         return np.ascontiguousarray(K)
