@@ -13,10 +13,15 @@ configuration this module runs the same arithmetic as
    change detector) then :func:`plan` (α̂, Algorithm 2's decimation, the excitation, the goal
    test, the QP's matrices — :func:`~safe_manip.kernels.assemble` — and, for DAQP, its scaled
    rows), handing back one flat array;
-3. the solver (DAQP called directly; any other tick solver through the tick's ``TickQP``, so
-   that wrappers that inject faults still see the tick they expect);
+3. the solver (any tick solver but DAQP through the tick's ``TickQP``, so that wrappers that
+   inject faults still see the tick they expect);
 4. :func:`finish` — the answer's checks, twist → q̇, the budget and the limit re-checked, the
    status.
+
+With DAQP, 2–4 are **one compiled call**, :func:`advance_daqp`: DAQP's C function is called from
+the kernel (:mod:`~safe_manip.planning.daqp_native`; with a daqp release whose C structs are not
+mirrored there, ``daqp.solve`` is called from Python between :func:`advance` and
+:func:`finish`).
 
 While the estimate warms up (excitation in place) the tick is :func:`measure` then
 :func:`warm_up`. An estimator wrapped by pass-through wrappers (the campaign's wrong estimates)
@@ -34,8 +39,9 @@ uncertainty — is kept current. ``tests/test_fused.py`` runs both paths over re
 every shipped problem and checks that they command the same q̇ with the same status.
 
 **What is fused.** The QP planner with its default parts (``planning.compiled``), the RLS
-estimator (projection ``"none"``), possibly inside pass-through wrappers, with the multisine
-excitation or none, an arm without null-space posture motion (six joints, or a zero posture
+estimator (projection ``"none"``) with the multisine excitation or none — or the paper's probe
+estimator once its probe is done (K̂ fixed: no update, no excitation) —, either possibly inside
+pass-through wrappers, an arm without null-space posture motion (six joints, or a zero posture
 gain). Anything else — another planner, estimator or excitation, extra QP parts,
 ``compiled = False``, a planner or estimator replaced after construction — runs the readable
 tick.
