@@ -209,7 +209,13 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
     finally:
         gc.enable()
         fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp = saved
-    medians = {label: float(np.median(v)) / 1e3 for label, v in times.items()}
+    # the stages of the fused ticks (a stage called on a few ticks only — the readable path's,
+    # on the ticks handed over — is not one of them)
+    medians = {
+        label: float(np.median(v)) / 1e3
+        for label, v in times.items()
+        if len(v) >= 0.5 * len(steps)
+    }
     total = float(np.median(steps)) / 1e3
     result = {label: {"median": m} for label, m in medians.items()}
     result["step() total"] = {"median": total}
