@@ -24,6 +24,7 @@ decides what.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -61,6 +62,8 @@ _PURE = 1e-9
 _COLUMNS = np.arange(6)
 # Eigenvalues closer than this (relative to the largest |λ|) are one degenerate eigenspace.
 _DEGENERATE_RTOL = 1e-9
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -255,6 +258,48 @@ def _purest_basis(values: np.ndarray, vectors: np.ndarray, Kt: np.ndarray) -> np
     return values
 
 
+class _Axes(NamedTuple):
+    """The six axes of K̃ = W K_s W before they are read as lines (see :class:`Eigenscrews`).
+
+    Attributes:
+        values: (6,) eigenvalues, in the paper's layout.
+        vectors: (6, 6) unit eigenvectors as columns, same order, signs fixed.
+        trans_share: (6,) ``|f|²`` of each unit vector (its translational content).
+        translational: (6,) bool, ``trans_share >= ½``.
+    """
+
+    values: np.ndarray
+    vectors: np.ndarray
+    trans_share: np.ndarray
+    translational: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _weights(length_scale: float) -> np.ndarray:
+    """W W (6, 6) elementwise, W = diag(1, 1, 1, 1/L, 1/L, 1/L): K̃ = W K W = K ∘ (w wᵀ)."""
+    L = length_scale
+    w = np.array([1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L])
+    ww = np.outer(w, w)
+    ww.setflags(write=False)
+    return ww
+
+
+def _axes(Ks: np.ndarray, length_scale: float) -> _Axes:
+    """Eigen-decomposition of the weighted symmetric stiffness, in the paper's layout."""
+    Kt = Ks * _weights(length_scale)  # [f; m/L] = K̃ [δ; L θ]
+    values, vectors = np.linalg.eigh(Kt)
+    values = _purest_basis(values, vectors, Kt)
+    trans_share = np.einsum("ij,ij->j", vectors[:3], vectors[:3])
+    translational = trans_share >= 0.5
+    # Layout of the paper: translational first, then rotational; each stiffest first.
+    order = np.lexsort((-values, ~translational))
+    # Sign: largest-magnitude entry positive (deterministic, comparable between poses).
+    vectors = vectors[:, order]
+    idx = np.argmax(np.abs(vectors), axis=0)
+    vectors = vectors * np.where(vectors[idx, _COLUMNS] < 0.0, -1.0, 1.0)
+    return _Axes(values[order], vectors, trans_share[order], translational[order])
+
+
 def _decompose(
     Ks: np.ndarray,
     length_scale: float,
@@ -264,21 +309,7 @@ def _decompose(
     invariant: bool,
 ) -> Eigenscrews:
     L = length_scale
-    w = np.array([1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L])
-    Kt = Ks * np.outer(w, w)  # [f; m/L] = K̃ [δ; L θ]
-    values, vectors = np.linalg.eigh(Kt)
-    values = _purest_basis(values, vectors, Kt)
-    trans_share = np.einsum("ij,ij->j", vectors[:3], vectors[:3])
-    translational = trans_share >= 0.5
-    # Layout of the paper: translational first, then rotational; each stiffest first.
-    order = np.lexsort((-values, ~translational))
-    values = values[order]
-    trans_share = trans_share[order]
-    translational = translational[order]
-    # Sign: largest-magnitude entry positive (deterministic, comparable between poses).
-    vectors = vectors[:, order]
-    idx = np.argmax(np.abs(vectors), axis=0)
-    vectors = vectors * np.where(vectors[idx, _COLUMNS] < 0.0, -1.0, 1.0)
+    values, vectors, trans_share, translational = _axes(Ks, L)
     f = vectors[:3]
     r = vectors[3:]  # m / L (as a wrench) = L θ (as a twist)
     ff = trans_share
@@ -390,16 +421,17 @@ def _centre(Ks: np.ndarray, K: np.ndarray, wrench: np.ndarray | None) -> np.ndar
     # 9 × 3 least-squares problem in closed form.
     A = Ks[:3, :3]
     A2 = A @ A
-    G = np.trace(A2) * np.eye(3) - A2
+    G = A2.trace() * _EYE3 - A2
     C = A @ Ks[:3, 3:]
     g = 2.0 * pin.unSkew(C)  # vee(C − Cᵀ)
     w, U = np.linalg.eigh(G)
-    keep = w > 1e-12 * max(float(w[-1]), 1e-300)
+    floor = 1e-12 * max(float(w[-1]), 1e-300)
+    if w[0] > floor:  # (w ascending) G invertible: the minimiser is unique
+        return -(U @ ((1.0 / w) * (U.T @ g)))
+    keep = w > floor
     inv = np.zeros(3)
     inv[keep] = 1.0 / w[keep]
     c = -(U @ (inv * (U.T @ g)))
-    if keep.all():
-        return c
     # rank(A) <= 1: B_c is the same along the null directions N of G (A [n]× = 0 there), and
     # D_c is affine in the step t along them; take the t of least ‖sym D_c‖_F.
     N = U[:, ~keep]
@@ -463,10 +495,31 @@ def invariant_eigenscrews(
     w = None if wrench is None else as_vector(wrench, "wrench", 6)
     L = as_positive(length_scale, "length_scale")
     Ks, asym = _symmetric_part(K)
-    c = _centre(Ks, K, w)
-    Kc = shift_stiffness(K, -c, w)
-    Kc = 0.5 * (Kc + Kc.T)
+    c, Kc = _about_centre(Ks, K, w)
     return _decompose(Kc, L, c, _translational_stiffness(Ks), asym, True)
+
+
+def _about_centre(
+    Ks: np.ndarray, K: np.ndarray, wrench: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """K's centre of stiffness c (3,) and the symmetric part of K moved to c (6, 6)."""
+    c = _centre(Ks, K, wrench)
+    Kc = shift_stiffness(K, -c, wrench)
+    return c, 0.5 * (Kc + Kc.T)
+
+
+def _invariant_axes(
+    K: np.ndarray, wrench: np.ndarray | None, length_scale: float
+) -> tuple[_Axes, float]:
+    """:func:`invariant_eigenscrews` without the lines: its axes and its translational
+    stiffness, for callers that compare eigenscrews and never read a line (the atlas).
+
+    ``K`` (6, 6) and ``wrench`` (6,) or None must be valid already; the values and vectors are
+    those of :func:`invariant_eigenscrews`, bit for bit.
+    """
+    Ks = 0.5 * (K + K.T)
+    _, Kc = _about_centre(Ks, K, wrench)
+    return _axes(Kc, length_scale), _translational_stiffness(Ks)
 
 
 # --------------------------------------------------------------------------------------------
