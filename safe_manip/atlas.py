@@ -12,7 +12,7 @@ every known region's by Eq. 14,
 with the eigenvector's sign free — and, for a repeated eigenvalue, its basis within the
 eigenspace — and s the eigenvalue-scaled unit screw (so that the stiffness along an axis
 counts, not only its direction); the normalisation has a floor at the estimate's accuracy (see
-:func:`_matching_regions`). Axes softer than ``gamma_c`` of the largest translational stiffness
+:class:`_ScrewTable`). Axes softer than ``gamma_c`` of the largest translational stiffness
 (free axes) carry no direction worth comparing and are skipped. A pose matches a region when
 every one of the region's eigenscrews has a match; a new region is opened only after
 ``confirm`` consecutive unmatched poses that match one another, so that one bad estimate (or a
@@ -22,102 +22,212 @@ A matched region's constraint is re-estimated from an exponential running mean o
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from ._validation import as_matrix, as_positive
+from ._validation import as_matrix, as_positive, as_vector
 from .constraints import ConstraintEstimate, classify
-from .eigenscrew import AxisThresholds, Eigenscrews, invariant_eigenscrews
+from .eigenscrew import AxisThresholds, _Axes, _invariant_axes
 from .exceptions import InvalidArgumentError
 
 
-def _scaled_screws(screws: Eigenscrews, gamma_c: float) -> np.ndarray:
+def _scaled_screws(axes: _Axes, translational_stiffness: float, gamma_c: float) -> np.ndarray:
     """λ-scaled eigenscrews (6, n) of the significant (non-free) axes."""
-    keep = screws.values >= gamma_c * max(screws.translational_stiffness, 1e-12)
-    return screws.vectors[:, keep] * screws.values[keep]
+    keep = axes.values >= gamma_c * max(translational_stiffness, 1e-12)
+    return axes.vectors[:, keep] * axes.values[keep]
 
 
 def screws_match(region: np.ndarray, local: np.ndarray, gamma: float, floor: float = 0.0) -> bool:
     """Eq. 14: every region screw (column) has a local screw within relative distance γ.
 
     ``floor`` (a fraction of the stiffest local screw) bounds the normalisation from below,
-    see :func:`_matching_regions`.
+    see :class:`_ScrewTable`. Any screws (6, n) will do; the atlas' own are one K's
+    eigenscrews.
     """
-    return bool(_matching_regions([region], local, gamma, floor)[0])
+    spaces = _Eigenspaces.of(local, gamma, floor, orthonormal=False)
+    table = _ScrewTable([region], width=max(_SLOTS, region.shape[1]))
+    return bool(_matches(table.counts, table.all_found(spaces), spaces.empty)[0])
 
 
-def _eigenspaces(
-    local: np.ndarray, gamma: float, floor: float
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Group the local screws (6, n) by eigenvalue: values within γ of each other (or of the
-    floor, ``floor`` × the largest, for soft ones) share one.
+class _Eigenspaces(NamedTuple):
+    """The local screws (6, n) grouped by eigenvalue, as Eq. 14 compares a region with them.
 
-    Returns, per group, its eigenvalues and the orthogonal projector (6, 6) onto the span of
-    its unit screws. Within a group the eigenvectors are not individually defined — an
-    estimate of a repeated eigenvalue (a hinge's two equal translational stiffnesses, a
-    membrane's in-plane pair) picks an arbitrary basis of the eigenspace, which a different
-    noisy estimate rotates — only their span is.
+    Values within γ of each other (or of the floor, ``floor`` × the largest, for soft ones)
+    share a group. Within a group the eigenvectors are not individually defined — an estimate
+    of a repeated eigenvalue (a hinge's two equal translational stiffnesses, a membrane's
+    in-plane pair) picks an arbitrary basis of the eigenspace, which a different noisy estimate
+    rotates — only their span is, given by an orthonormal basis of the group's unit screws.
+
+    Attributes:
+        values: (n,) the local screws' norms λ_k, ascending; a group is a run of them.
+        basis: (6, n) unit screws, orthonormal within each group, in the order of ``values``.
+        group: (n,) the group of each screw.
+        members: (g, n) 1 where screw k belongs to group g, else 0.
+        gamma: Eq. 14's γ, by which the groups were formed.
+        scale: the floor of the normalisation, ``floor`` × the largest λ_k.
     """
-    values = np.sqrt(np.einsum("ij,ij->j", local, local))
-    scale = floor * float(values.max())
-    order = np.argsort(values)
-    groups: list[list[int]] = [[int(order[0])]]
-    for previous, current in itertools.pairwise(order):
-        if values[current] - values[previous] < gamma * max(values[current], scale):
-            groups[-1].append(int(current))
-        else:
-            groups.append([int(current)])
-    group_values, projectors = [], []
-    for members in groups:
-        basis, _ = np.linalg.qr(local[:, members] / values[members])
-        group_values.append(values[members])
-        projectors.append(basis @ basis.T)
-    return group_values, projectors
+
+    values: np.ndarray
+    basis: np.ndarray
+    group: np.ndarray
+    members: np.ndarray
+    gamma: float
+    scale: float
+
+    @classmethod
+    def of(cls, local: np.ndarray, gamma: float, floor: float, orthonormal: bool) -> _Eigenspaces:
+        """Group ``local`` (6, n); a screw of zero norm matches nothing and is left out.
+
+        ``orthonormal``: the screws are one K's eigenscrews (orthogonal), so a group's unit
+        screws already are an orthonormal basis of its eigenspace; otherwise each group's is
+        made one.
+        """
+        norms = np.einsum("ij,ij->j", local, local)
+        kept = np.flatnonzero(norms > 0.0)
+        values = np.sqrt(norms[kept])
+        order = np.argsort(values)
+        values = values[order]
+        basis = local[:, kept[order]] / values
+        sorted_values = values.tolist()
+        n = len(sorted_values)
+        scale = floor * sorted_values[-1] if n else 0.0
+        starts = [0] if n else []
+        for k in range(1, n):
+            current = sorted_values[k]
+            if not current - sorted_values[k - 1] < gamma * max(current, scale):
+                starts.append(k)
+        ends = [*starts[1:], n] if n else []
+        group = np.zeros(n, dtype=int)
+        members = np.zeros((len(starts), n))
+        for g, (first, end) in enumerate(zip(starts, ends, strict=True)):
+            group[first:end] = g
+            members[g, first:end] = 1.0
+            if not orthonormal and end - first > 1:
+                basis[:, first:end] = np.linalg.qr(basis[:, first:end])[0]
+        return cls(values, basis, group, members, gamma, scale)
+
+    @property
+    def empty(self) -> bool:
+        return self.values.size == 0
 
 
-def _matching_regions(
-    regions: Sequence[np.ndarray], local: np.ndarray, gamma: float, floor: float = 0.0
-) -> np.ndarray:
-    """:func:`screws_match` of each region's screws (6, n_r) against ``local`` (6, n) (R,) bool.
+# A K has six axes, so an atlas' set has at most six screws.
+_SLOTS = 6
+
+
+class _ScrewTable:
+    """Sets of screws side by side (each region's, in the atlas), as Eq. 14 reads them.
+
+    Set r owns ``width`` columns from ``width × r``: its unit screws e_i and their λ_i (the
+    screw's norm), the unused columns marked. A set's columns change only when its screws do,
+    so matching a local set against every region is a few array operations over all columns.
 
     Eq. 14 with the eigenvector free within its eigenspace: a region screw s_i = λ_i e_i is
-    compared, in each group of (nearly) equal local eigenvalues, with the best local screw of
-    that eigenspace, λ_k Π e_i / ‖Π e_i‖ (Π the group's projector, λ_k its eigenvalue nearest
-    λ_i). For a group of one this is Eq. 14 with the sign free, |s_i ∓ s_k|² / |s_k|² < γ²;
-    for a repeated eigenvalue it does not depend on which basis of the eigenspace the estimate
-    happened to return (with per-vector Eq. 14, consecutive estimates of a hinge matched in
-    only a third of the poses). The normalisation |s_k|² is bounded below by (``floor`` × the
-    stiffest local screw)²: an estimate's error is about uniform in size across its axes (a
-    fraction of ‖K‖), so relative to a soft axis it is large — two estimates of a membrane's
-    30 N/m normal among 800 N/m in-plane axes differ by far more than 25 % of 30 N/m in
-    direction. ``floor`` = 0 is Eq. 14 as the paper writes it. All the regions at once, so that
-    an atlas of many regions costs little more than one of a few. A region without screws
-    matches exactly a local set without screws.
+    compared, in each group of (nearly) equal local eigenvalues (:class:`_Eigenspaces`), with
+    the best local screw of that eigenspace, λ_k Π e_i / ‖Π e_i‖ (Π the group's projector, λ_k
+    its eigenvalue nearest λ_i). For a group of one this is Eq. 14 with the sign free,
+    |s_i ∓ s_k|² / |s_k|² < γ²; for a repeated eigenvalue it does not depend on which basis of
+    the eigenspace the estimate happened to return (with per-vector Eq. 14, consecutive
+    estimates of a hinge matched in only a third of the poses). The normalisation |s_k|² is
+    bounded below by (``floor`` × the stiffest local screw)²: an estimate's error is about
+    uniform in size across its axes (a fraction of ‖K‖), so relative to a soft axis it is
+    large — two estimates of a membrane's 30 N/m normal among 800 N/m in-plane axes differ by
+    far more than 25 % of 30 N/m in direction. ``floor`` = 0 is Eq. 14 as the paper writes it.
+    A set without screws: see :func:`_matches`.
     """
-    counts = np.array([screws.shape[1] for screws in regions], dtype=int)
-    matched = counts == 0
-    norms = np.einsum("ij,ij->j", local, local)
-    local = local[:, norms > 0.0]  # a screw of zero norm matches nothing
-    if local.shape[1] == 0 or not counts.any():
-        return matched & (local.shape[1] == 0)
-    stacked = np.concatenate(regions, axis=1)  # (6, M): every region screw s_i
-    value = np.sqrt(np.einsum("ij,ij->j", stacked, stacked))  # λ_i (M,)
-    unit = stacked / np.where(value > 0.0, value, 1.0)
-    found = np.zeros(stacked.shape[1], dtype=bool)
-    scale = floor * float(np.sqrt(np.einsum("ij,ij->j", local, local)).max())
-    for group_values, projector in zip(*_eigenspaces(local, gamma, floor), strict=True):
-        nearest = group_values[np.argmin(np.abs(group_values[:, None] - value), axis=0)]
-        # e_i · (Π e_i / ‖Π e_i‖) = ‖Π e_i‖, so |s_i − λ_k Πe_i/‖Πe_i‖|² expands to:
-        alignment = np.linalg.norm(projector @ unit, axis=0)
+
+    def __init__(self, screws: Sequence[np.ndarray] = (), width: int = _SLOTS) -> None:
+        capacity = max(1, len(screws))
+        self._width = width  # the most screws a set may have
+        self._slots = np.arange(width)
+        self._units = np.zeros((6, width * capacity))
+        self._values = np.zeros(width * capacity)
+        self._unused = np.ones(width * capacity, dtype=bool)
+        self._counts = np.zeros(capacity, dtype=int)
+        self._size = 0
+        for s in screws:
+            self.append(s)
+
+    def __len__(self) -> int:
+        return self._size
+
+    def append(self, screws: np.ndarray) -> None:
+        """A new set of screws (6, n), the last."""
+        if self._size == self._counts.size:  # full: double the capacity
+            self._units = np.concatenate([self._units, np.zeros_like(self._units)], axis=1)
+            self._values = np.concatenate([self._values, np.zeros_like(self._values)])
+            self._unused = np.concatenate([self._unused, np.ones_like(self._unused)])
+            self._counts = np.concatenate([self._counts, np.zeros_like(self._counts)])
+        self._size += 1
+        self.set(self._size - 1, screws)
+
+    def set(self, index: int, screws: np.ndarray) -> None:
+        """Set ``index``'s screws (6, n), n <= ``width``, are now ``screws``."""
+        n = screws.shape[1]
+        first = self._width * index
+        value = np.sqrt(np.einsum("ij,ij->j", screws, screws))  # λ_i
+        # The unused columns keep what they held: they are masked.
+        self._units[:, first : first + n] = screws / np.where(value > 0.0, value, 1.0)
+        self._values[first : first + n] = value
+        self._unused[first : first + self._width] = self._slots >= n
+        self._counts[index] = n
+
+    @property
+    def counts(self) -> np.ndarray:
+        """How many screws each set has (S,)."""
+        return self._counts[: self._size]
+
+    def all_found(self, local: _Eigenspaces) -> np.ndarray:
+        """Whether each set's every screw has a match in ``local`` (S,) bool: vacuously true
+        for a set without screws, false for every set if ``local`` is empty (see
+        :func:`_matches`)."""
+        R = self._size
+        M = self._width * R
+        if local.empty:
+            return np.zeros(R, dtype=bool)
+        unit = self._units[:, :M]  # every set's screws e_i (6, M)
+        value = self._values[:M]  # λ_i
+        # Only the two local values around λ_i can be within γ of it, and their groups: the
+        # groups lie more than γ apart (see _Eigenspaces), so the nearest value of any other
+        # group is further from λ_i than that. Candidates (2, M): the values ranked just below
+        # and just above λ_i.
+        rank = np.searchsorted(local.values, value)
+        last = local.values.size - 1
+        candidate = np.stack([np.maximum(rank - 1, 0), np.minimum(rank, last)])
+        nearest = local.values[candidate]
+        group = local.group[candidate]
+        # In one group only its value nearer λ_i is its nearest (the smaller on a tie).
+        one_group = group[0] == group[1]
+        above_nearer = np.abs(nearest[1] - value) < np.abs(nearest[0] - value)
+        counted = np.stack([~one_group | ~above_nearer, ~one_group | above_nearer])
+        # e_i · (Π e_i / ‖Π e_i‖) = ‖Π e_i‖ = ‖Bᵀ e_i‖ (B the group's orthonormal basis), so
+        # |s_i − λ_k Πe_i/‖Πe_i‖|² expands to:
+        projections = local.basis.T @ unit
+        alignment = np.sqrt(
+            np.take_along_axis(local.members @ (projections * projections), group, axis=0)
+        )
         distance = value**2 + nearest**2 - 2.0 * value * nearest * alignment
-        found |= distance < (gamma * np.maximum(nearest, scale)) ** 2
-    owner = np.repeat(np.arange(len(regions)), counts)
-    missing = np.bincount(owner, weights=~found, minlength=len(regions))
-    return matched | ((counts > 0) & (missing == 0))
+        close = distance < (local.gamma * np.maximum(nearest, local.scale)) ** 2
+        found = (close & counted).any(axis=0) | self._unused[:M]
+        return found.reshape(R, self._width).all(axis=1)
+
+
+def _matches(counts: np.ndarray, all_found: np.ndarray, local_empty: bool) -> np.ndarray:
+    """Eq. 14's answer for sets compared together, from their screw ``counts`` and
+    :meth:`_ScrewTable.all_found` (ignored when ``local_empty``) (n,) bool.
+
+    A set with screws matches when each of its screws has a match. A set without screws matches
+    a local set without screws; among sets compared together it also matches any local set as
+    soon as another of them has screws (Eq. 14 over no screws holds vacuously) — the rule the
+    atlas has always applied to its regions.
+    """
+    if local_empty or not counts.any():
+        return (counts == 0) & local_empty
+    return (counts == 0) | all_found
 
 
 @dataclass
@@ -152,7 +262,7 @@ class StiffnessAtlas:
         thresholds: Table II thresholds used for decomposition and classification.
         blend: weight of a new K in its region's running mean, in (0, 1].
         accuracy: relative accuracy of the K stream (a fraction of its stiffest eigenscrew),
-            the floor of Eq. 14's normalisation (see :func:`_matching_regions`); 0 for the
+            the floor of Eq. 14's normalisation (see :class:`_ScrewTable`); 0 for the
             paper's Eq. 14 on exact K, 0.1 (issue 4's 10 %) for online estimates.
     """
 
@@ -176,11 +286,23 @@ class StiffnessAtlas:
         self.regions: list[Region] = []
         self.active: Region | None = None
         self._unmatched: list[tuple[pin.SE3, np.ndarray, np.ndarray | None]] = []
-        self._pending_screws = np.zeros((6, 0))
+        self._pending_screws = np.zeros((6, 0))  # the latest unmatched pose's
+        # The screw sets a pose is compared with, all in one pass: the latest unmatched pose's
+        # (set 0, read while a new region is being confirmed) and every region's (set 1 + index).
+        self._sets = _ScrewTable([self._pending_screws])
 
     def _screws(self, K: np.ndarray, wrench: np.ndarray | None) -> np.ndarray:
-        screws = invariant_eigenscrews(K, wrench, length_scale=self.thresholds.length_scale)
-        return _scaled_screws(screws, self.thresholds.gamma_c)
+        """The screws Eq. 14 compares: those of :func:`invariant_eigenscrews`, without lines."""
+        K = as_matrix(K, "K", (6, 6))
+        w = None if wrench is None else as_vector(wrench, "wrench", 6)
+        axes, translational_stiffness = _invariant_axes(K, w, self.thresholds.length_scale)
+        return _scaled_screws(axes, translational_stiffness, self.thresholds.gamma_c)
+
+    def _screw_sets(self) -> _ScrewTable:
+        if len(self._sets) != 1 + len(self.regions):  # `regions` was changed from outside
+            screws = [self._pending_screws] + [region.screws for region in self.regions]
+            self._sets = _ScrewTable(screws)
+        return self._sets
 
     def update(
         self, pose: pin.SE3, stiffness: np.ndarray, wrench: np.ndarray | None = None
@@ -192,24 +314,23 @@ class StiffnessAtlas:
         """
         K = as_matrix(stiffness, "stiffness", (6, 6))
         local = self._screws(K, wrench)
-        if self.regions:  # Eq. 14 against every region at once; the first match wins
-            matches = np.flatnonzero(
-                _matching_regions(
-                    [r.screws for r in self.regions], local, self.gamma, self.accuracy
-                )
-            )
-            if len(matches):
-                region = self.regions[int(matches[0])]
-                self._join(region, pose, K, wrench)
-                self._unmatched.clear()
-                self.active = region
-                return region
-        if self._unmatched and not screws_match(
-            self._pending_screws, local, self.gamma, self.accuracy
-        ):
+        spaces = _Eigenspaces.of(local, self.gamma, self.accuracy, orthonormal=True)
+        sets = self._screw_sets()
+        # Eq. 14 against every set at once, answered for the regions and the pending pose apart.
+        counts = sets.counts
+        found = sets.all_found(spaces)
+        matches = np.flatnonzero(_matches(counts[1:], found[1:], spaces.empty))
+        if len(matches):  # the first region that matches wins
+            region = self.regions[int(matches[0])]
+            self._join(region, pose, K, wrench)
+            self._unmatched.clear()
+            self.active = region
+            return region
+        if self._unmatched and not _matches(counts[:1], found[:1], spaces.empty)[0]:
             self._unmatched.clear()  # the unmatched poses must agree among themselves
         self._unmatched.append((pose.copy(), K, wrench))
         self._pending_screws = local
+        sets.set(0, local)
         if len(self._unmatched) < self.confirm:
             self.active = None
             return None
@@ -224,6 +345,7 @@ class StiffnessAtlas:
             stiffness=mean,
             screws=self._screws(mean, last_wrench),
         )
+        self._screw_sets().append(region.screws)
         self.regions.append(region)
         self._unmatched.clear()
         self.active = region
@@ -237,6 +359,7 @@ class StiffnessAtlas:
         # region whose K drifts along the path (geometry, preload) keeps matching itself.
         region.stiffness = region.stiffness + self.blend * (K - region.stiffness)
         region.screws = self._screws(region.stiffness, wrench)
+        self._screw_sets().set(1 + region.index, region.screws)
         if len(region.poses) % 10 == 0:  # re-classify, decimated
             region.constraint = classify(region.stiffness, wrench, thresholds=self.thresholds)
 
