@@ -259,13 +259,14 @@ def _purest_basis(values: np.ndarray, vectors: np.ndarray, Kt: np.ndarray) -> np
 
 
 class _Axes(NamedTuple):
-    """The six axes of K̃ = W K_s W before they are read as lines (see :class:`Eigenscrews`).
+    """The six axes of each K̃ = W K_s W of a stack (B, 6, 6), before they are read as lines
+    (see :class:`Eigenscrews`).
 
     Attributes:
-        values: (6,) eigenvalues, in the paper's layout.
-        vectors: (6, 6) unit eigenvectors as columns, same order, signs fixed.
-        trans_share: (6,) ``|f|²`` of each unit vector (its translational content).
-        translational: (6,) bool, ``trans_share >= ½``.
+        values: (B, 6) eigenvalues, in the paper's layout.
+        vectors: (B, 6, 6) unit eigenvectors as columns, same order, signs fixed.
+        trans_share: (B, 6) ``|f|²`` of each unit vector (its translational content).
+        translational: (B, 6) bool, ``trans_share >= ½``.
     """
 
     values: np.ndarray
@@ -285,19 +286,29 @@ def _weights(length_scale: float) -> np.ndarray:
 
 
 def _axes(Ks: np.ndarray, length_scale: float) -> _Axes:
-    """Eigen-decomposition of the weighted symmetric stiffness, in the paper's layout."""
+    """Eigen-decomposition of each weighted symmetric stiffness of a stack (B, 6, 6), in the
+    paper's layout."""
     Kt = Ks * _weights(length_scale)  # [f; m/L] = K̃ [δ; L θ]
     values, vectors = np.linalg.eigh(Kt)
-    values = _purest_basis(values, vectors, Kt)
-    trans_share = np.einsum("ij,ij->j", vectors[:3], vectors[:3])
+    for k in range(Kt.shape[0]):  # views: rotated in place
+        _purest_basis(values[k], vectors[k], Kt[k])
+    trans_share = np.einsum("kij,kij->kj", vectors[:, :3], vectors[:, :3])
     translational = trans_share >= 0.5
     # Layout of the paper: translational first, then rotational; each stiffest first.
-    order = np.lexsort((-values, ~translational))
-    # Sign: largest-magnitude entry positive (deterministic, comparable between poses).
-    vectors = vectors[:, order]
-    idx = np.argmax(np.abs(vectors), axis=0)
-    vectors = vectors * np.where(vectors[idx, _COLUMNS] < 0.0, -1.0, 1.0)
-    return _Axes(values[order], vectors, trans_share[order], translational[order])
+    order = np.lexsort((-values, ~translational), axis=-1)
+    # Sign: largest-magnitude entry positive (deterministic, comparable between poses). Done
+    # on the columns as rows, so that each vectors[k] is column-major, as a (6, 6) array's
+    # columns picked by index are (a sum over its entries then adds them in the same order).
+    stack = np.arange(Kt.shape[0])[:, None]
+    columns = vectors.transpose(0, 2, 1)[stack, order]
+    largest = columns[stack, _COLUMNS, np.argmax(np.abs(columns), axis=2)]
+    columns = columns * np.where(largest < 0.0, -1.0, 1.0)[:, :, None]
+    return _Axes(
+        values[stack, order],
+        columns.transpose(0, 2, 1),
+        trans_share[stack, order],
+        translational[stack, order],
+    )
 
 
 def _decompose(
@@ -309,7 +320,7 @@ def _decompose(
     invariant: bool,
 ) -> Eigenscrews:
     L = length_scale
-    values, vectors, trans_share, translational = _axes(Ks, L)
+    values, vectors, trans_share, translational = (a[0] for a in _axes(Ks[None], L))
     f = vectors[:3]
     r = vectors[3:]  # m / L (as a wrench) = L θ (as a twist)
     ff = trans_share
@@ -347,8 +358,10 @@ def _decompose(
     )
 
 
-def _translational_stiffness(Ks: np.ndarray) -> float:
-    return float(max(0.0, np.linalg.eigvalsh(Ks[:3, :3])[-1]))
+def _translational_stiffness(Ks: np.ndarray) -> np.ndarray:
+    """The largest eigenvalue of each translational block of a stack (B, 6, 6), floored at 0
+    (B,)."""
+    return np.maximum(0.0, np.linalg.eigvalsh(Ks[:, :3, :3])[:, -1])
 
 
 def eigenscrews(K: np.ndarray) -> Eigenscrews:
@@ -385,7 +398,8 @@ def eigenscrews(K: np.ndarray) -> Eigenscrews:
     """
     K = as_matrix(K, "K", (6, 6))
     Ks, asym = _symmetric_part(K)
-    return _decompose(Ks, 1.0, np.zeros(3), _translational_stiffness(Ks), asym, False)
+    k_ref = float(_translational_stiffness(Ks[None])[0])
+    return _decompose(Ks, 1.0, np.zeros(3), k_ref, asym, False)
 
 
 def centre_of_stiffness(K: np.ndarray, wrench: np.ndarray | None = None) -> np.ndarray:
@@ -412,26 +426,45 @@ def centre_of_stiffness(K: np.ndarray, wrench: np.ndarray | None = None) -> np.n
     """
     K = as_matrix(K, "K", (6, 6))
     w = None if wrench is None else as_vector(wrench, "wrench", 6)
-    return _centre(0.5 * (K + K.T), K, w)
+    return _centres((0.5 * (K + K.T))[None], K[None], w)[0]
 
 
-def _centre(Ks: np.ndarray, K: np.ndarray, wrench: np.ndarray | None) -> np.ndarray:
+def _centres(Ks: np.ndarray, K: np.ndarray, wrench: np.ndarray | None) -> np.ndarray:
+    """The centre of stiffness (B, 3) of each K of a stack (B, 6, 6), Ks the symmetric parts;
+    ``wrench`` (6,) or None, the same for all."""
     # Minimise ‖B − A [o]×‖²_F = oᵀ G o − 2 gᵀ o + ‖B‖² over o = r − c (r = 0):
     # G = tr(A²) I − A² (A symmetric), g = vee(A B − (A B)ᵀ): the normal equations of the
     # 9 × 3 least-squares problem in closed form.
-    A = Ks[:3, :3]
+    A = Ks[:, :3, :3]
     A2 = A @ A
-    G = A2.trace() * _EYE3 - A2
-    C = A @ Ks[:3, 3:]
-    g = 2.0 * pin.unSkew(C)  # vee(C − Cᵀ)
+    G = A2.trace(axis1=1, axis2=2)[:, None, None] * _EYE3 - A2
+    C = A @ Ks[:, :3, 3:]
+    g = 2.0 * np.array([pin.unSkew(c) for c in C])[:, :, None]  # vee(C − Cᵀ) (B, 3, 1)
     w, U = np.linalg.eigh(G)
-    floor = 1e-12 * max(float(w[-1]), 1e-300)
-    if w[0] > floor:  # (w ascending) G invertible: the minimiser is unique
-        return -(U @ ((1.0 / w) * (U.T @ g)))
+    floor = 1e-12 * np.maximum(w[:, -1], 1e-300)
+    invertible = w[:, 0] > floor  # (w ascending) the minimiser is unique
+    Ut_g = U.transpose(0, 2, 1) @ g
+    if invertible.all():
+        return -(U @ ((1.0 / w)[:, :, None] * Ut_g))[:, :, 0]
+    c = -(U @ ((1.0 / np.where(invertible[:, None], w, 1.0))[:, :, None] * Ut_g))[:, :, 0]
+    for k in np.flatnonzero(~invertible).tolist():
+        c[k] = _centre_of_rank_one(K[k], wrench, w[k], U[k], Ut_g[k, :, 0], floor[k])
+    return c
+
+
+def _centre_of_rank_one(
+    K: np.ndarray,
+    wrench: np.ndarray | None,
+    w: np.ndarray,
+    U: np.ndarray,
+    Ut_g: np.ndarray,
+    floor: float,
+) -> np.ndarray:
+    """The centre when G is singular (rank(A) <= 1), from G's eigen-decomposition (w, U)."""
     keep = w > floor
     inv = np.zeros(3)
     inv[keep] = 1.0 / w[keep]
-    c = -(U @ (inv * (U.T @ g)))
+    c = -(U @ (inv * Ut_g))
     # rank(A) <= 1: B_c is the same along the null directions N of G (A [n]× = 0 there), and
     # D_c is affine in the step t along them; take the t of least ‖sym D_c‖_F.
     N = U[:, ~keep]
@@ -495,30 +528,32 @@ def invariant_eigenscrews(
     w = None if wrench is None else as_vector(wrench, "wrench", 6)
     L = as_positive(length_scale, "length_scale")
     Ks, asym = _symmetric_part(K)
-    c, Kc = _about_centre(Ks, K, w)
-    return _decompose(Kc, L, c, _translational_stiffness(Ks), asym, True)
+    c, Kc = _about_centres(Ks[None], K[None], w)
+    k_ref = float(_translational_stiffness(Ks[None])[0])
+    return _decompose(Kc[0], L, c[0], k_ref, asym, True)
 
 
-def _about_centre(
+def _about_centres(
     Ks: np.ndarray, K: np.ndarray, wrench: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """K's centre of stiffness c (3,) and the symmetric part of K moved to c (6, 6)."""
-    c = _centre(Ks, K, wrench)
-    Kc = shift_stiffness(K, -c, wrench)
-    return c, 0.5 * (Kc + Kc.T)
+    """Each K's centre of stiffness c (B, 3) and its symmetric part moved there (B, 6, 6)."""
+    c = _centres(Ks, K, wrench)
+    Kc = np.array([shift_stiffness(k, -ck, wrench) for k, ck in zip(K, c, strict=True)])
+    return c, 0.5 * (Kc + Kc.transpose(0, 2, 1))
 
 
 def _invariant_axes(
     K: np.ndarray, wrench: np.ndarray | None, length_scale: float
-) -> tuple[_Axes, float]:
-    """:func:`invariant_eigenscrews` without the lines: its axes and its translational
-    stiffness, for callers that compare eigenscrews and never read a line (the atlas).
+) -> tuple[_Axes, np.ndarray]:
+    """:func:`invariant_eigenscrews` of a stack (B, 6, 6) without the lines: each K's axes
+    and translational stiffness (B,), for callers that compare eigenscrews and never read a
+    line (the atlas, which decomposes two K at once: numpy's cost is per call, not per K).
 
-    ``K`` (6, 6) and ``wrench`` (6,) or None must be valid already; the values and vectors are
-    those of :func:`invariant_eigenscrews`, bit for bit.
+    ``K`` and ``wrench`` (6,) or None (the same for all) must be valid already; the values and
+    vectors are those of :func:`invariant_eigenscrews`, bit for bit.
     """
-    Ks = 0.5 * (K + K.T)
-    _, Kc = _about_centre(Ks, K, wrench)
+    Ks = 0.5 * (K + K.transpose(0, 2, 1))
+    _, Kc = _about_centres(Ks, K, wrench)
     return _axes(Kc, length_scale), _translational_stiffness(Ks)
 
 
