@@ -31,14 +31,16 @@ import pinocchio as pin
 
 from ._validation import as_matrix, as_positive, as_vector
 from .constraints import ConstraintEstimate, classify
-from .eigenscrew import AxisThresholds, _Axes, _invariant_axes
+from .eigenscrew import AxisThresholds, _invariant_axes
 from .exceptions import InvalidArgumentError
 
 
-def _scaled_screws(axes: _Axes, translational_stiffness: float, gamma_c: float) -> np.ndarray:
+def _scaled_screws(
+    values: np.ndarray, vectors: np.ndarray, translational_stiffness: float, gamma_c: float
+) -> np.ndarray:
     """λ-scaled eigenscrews (6, n) of the significant (non-free) axes."""
-    keep = axes.values >= gamma_c * max(translational_stiffness, 1e-12)
-    return axes.vectors[:, keep] * axes.values[keep]
+    keep = values >= gamma_c * max(translational_stiffness, 1e-12)
+    return vectors[:, keep] * values[keep]
 
 
 def screws_match(region: np.ndarray, local: np.ndarray, gamma: float, floor: float = 0.0) -> bool:
@@ -117,6 +119,9 @@ class _Eigenspaces(NamedTuple):
 
 # A K has six axes, so an atlas' set has at most six screws.
 _SLOTS = 6
+# The two local values Eq. 14 compares a λ_i with: ranked just below it, and just above.
+_BELOW_ABOVE = np.array([[-1], [0]])
+_IS_ABOVE = np.array([[False], [True]])
 
 
 class _ScrewTable:
@@ -196,20 +201,18 @@ class _ScrewTable:
         # group is further from λ_i than that. Candidates (2, M): the values ranked just below
         # and just above λ_i.
         rank = np.searchsorted(local.values, value)
-        last = local.values.size - 1
-        candidate = np.stack([np.maximum(rank - 1, 0), np.minimum(rank, last)])
+        candidate = np.minimum(np.maximum(rank + _BELOW_ABOVE, 0), local.values.size - 1)
         nearest = local.values[candidate]
         group = local.group[candidate]
         # In one group only its value nearer λ_i is its nearest (the smaller on a tie).
         one_group = group[0] == group[1]
         above_nearer = np.abs(nearest[1] - value) < np.abs(nearest[0] - value)
-        counted = np.stack([~one_group | ~above_nearer, ~one_group | above_nearer])
+        counted = ~one_group | (above_nearer == _IS_ABOVE)
         # e_i · (Π e_i / ‖Π e_i‖) = ‖Π e_i‖ = ‖Bᵀ e_i‖ (B the group's orthonormal basis), so
         # |s_i − λ_k Πe_i/‖Πe_i‖|² expands to:
         projections = local.basis.T @ unit
-        alignment = np.sqrt(
-            np.take_along_axis(local.members @ (projections * projections), group, axis=0)
-        )
+        in_groups = local.members @ (projections * projections)  # ‖Bᵀ e_i‖² (g, M)
+        alignment = np.sqrt(in_groups[group, np.arange(M)])
         distance = value**2 + nearest**2 - 2.0 * value * nearest * alignment
         close = distance < (local.gamma * np.maximum(nearest, local.scale)) ** 2
         found = (close & counted).any(axis=0) | self._unused[:M]
@@ -291,12 +294,21 @@ class StiffnessAtlas:
         # (set 0, read while a new region is being confirmed) and every region's (set 1 + index).
         self._sets = _ScrewTable([self._pending_screws])
 
-    def _screws(self, K: np.ndarray, wrench: np.ndarray | None) -> np.ndarray:
-        """The screws Eq. 14 compares: those of :func:`invariant_eigenscrews`, without lines."""
-        K = as_matrix(K, "K", (6, 6))
+    def _screws(self, K: np.ndarray, wrench: np.ndarray | None) -> list[np.ndarray]:
+        """The screws Eq. 14 compares of each K of a stack (B, 6, 6) (finite): those of
+        :func:`invariant_eigenscrews`, without their lines."""
         w = None if wrench is None else as_vector(wrench, "wrench", 6)
-        axes, translational_stiffness = _invariant_axes(K, w, self.thresholds.length_scale)
-        return _scaled_screws(axes, translational_stiffness, self.thresholds.gamma_c)
+        axes, translational = _invariant_axes(K, w, self.thresholds.length_scale)
+        gamma_c = self.thresholds.gamma_c
+        return [
+            _scaled_screws(axes.values[k], axes.vectors[k], float(translational[k]), gamma_c)
+            for k in range(K.shape[0])
+        ]
+
+    def _blended(self, stiffness: np.ndarray, K: np.ndarray) -> np.ndarray:
+        # The running combination ^iC_k = f(^iC_{k-1}, e_k): an exponential mean, so that a
+        # region whose K drifts along the path (geometry, preload) keeps matching itself.
+        return stiffness + self.blend * (K - stiffness)
 
     def _screw_sets(self) -> _ScrewTable:
         if len(self._sets) != 1 + len(self.regions):  # `regions` was changed from outside
@@ -313,7 +325,17 @@ class StiffnessAtlas:
             The active region after this pose, or None while a new one is being confirmed.
         """
         K = as_matrix(stiffness, "stiffness", (6, 6))
-        local = self._screws(K, wrench)
+        # A pose most often joins the region it was last in: that region's next running mean
+        # is decomposed with K in one call (numpy's cost is per call, not per matrix); if the
+        # pose joins another region, that one's is decomposed when it does.
+        guess = self.active
+        stack = [K]
+        if guess is not None:
+            mean = self._blended(guess.stiffness, K)
+            if np.isfinite(mean).all():  # else _join says so, as it would without the guess
+                stack.append(mean)
+        screws = self._screws(np.array(stack) if len(stack) > 1 else K[None], wrench)
+        local = screws[0]
         spaces = _Eigenspaces.of(local, self.gamma, self.accuracy, orthonormal=True)
         sets = self._screw_sets()
         # Eq. 14 against every set at once, answered for the regions and the pending pose apart.
@@ -322,7 +344,8 @@ class StiffnessAtlas:
         matches = np.flatnonzero(_matches(counts[1:], found[1:], spaces.empty))
         if len(matches):  # the first region that matches wins
             region = self.regions[int(matches[0])]
-            self._join(region, pose, K, wrench)
+            guessed = screws[1] if region is guess and len(screws) > 1 else None
+            self._join(region, pose, K, wrench, guessed)
             self._unmatched.clear()
             self.active = region
             return region
@@ -343,7 +366,7 @@ class StiffnessAtlas:
             constraint=classify(mean, last_wrench, thresholds=self.thresholds),
             poses=list(poses),
             stiffness=mean,
-            screws=self._screws(mean, last_wrench),
+            screws=self._screws(as_matrix(mean, "K", (6, 6))[None], last_wrench)[0],
         )
         self._screw_sets().append(region.screws)
         self.regions.append(region)
@@ -352,13 +375,19 @@ class StiffnessAtlas:
         return region
 
     def _join(
-        self, region: Region, pose: pin.SE3, K: np.ndarray, wrench: np.ndarray | None
+        self,
+        region: Region,
+        pose: pin.SE3,
+        K: np.ndarray,
+        wrench: np.ndarray | None,
+        screws: np.ndarray | None = None,
     ) -> None:
+        """``region`` takes the pose; ``screws``: those of its new mean, if already known."""
         region.poses.append(pose.copy())
-        # The running combination ^iC_k = f(^iC_{k-1}, e_k): an exponential mean, so that a
-        # region whose K drifts along the path (geometry, preload) keeps matching itself.
-        region.stiffness = region.stiffness + self.blend * (K - region.stiffness)
-        region.screws = self._screws(region.stiffness, wrench)
+        region.stiffness = self._blended(region.stiffness, K)
+        if screws is None:
+            screws = self._screws(as_matrix(region.stiffness, "K", (6, 6))[None], wrench)[0]
+        region.screws = screws
         self._screw_sets().set(1 + region.index, region.screws)
         if len(region.poses) % 10 == 0:  # re-classify, decimated
             region.constraint = classify(region.stiffness, wrench, thresholds=self.thresholds)
