@@ -78,17 +78,17 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
+from ._validation import as_matrix, as_vector
 from .eigenscrew import (
     AxisClass,
     AxisThresholds,
     Eigenscrews,
     Line,
+    _invariant_eigenscrews,
     classify_axes,
-    invariant_eigenscrews,
     stiffness_ratios,
 )
 from .exceptions import InvalidArgumentError
-from .spatial import shift_stiffness
 
 __all__ = [
     "CONSTRAINT_KINDS",
@@ -189,26 +189,24 @@ class BlockAxes(NamedTuple):
         A_pinv = (tu * inv) @ tu.T
         S = D - B.T @ A_pinv @ B
         rv, ru = np.linalg.eigh(0.5 * (S + S.T))
-        t_dirs = np.array([_oriented(u) for u in tu.T])
-        t_points = []
-        for value, d in zip(tv.tolist(), t_dirs, strict=True):
-            m = B.T @ d  # moment of the wrench [λ d; Bᵀ d] a pure translation d causes
-            p = np.cross(d, m) / value if abs(value) > 1e-9 * a_top else np.zeros(3)
-            t_points.append(centre + p)
-        r_dirs = np.array([_oriented(u) for u in ru.T])
-        r_points, r_pitches = [], []
-        for u in r_dirs:
-            delta = -A_pinv @ (B @ u)  # translations relax: A δ + B u = 0
-            r_points.append(centre + np.cross(u, delta))
-            r_pitches.append(float(u @ delta))
+        # Both sets of axes at once: np.cross and the orientation cost per call, not per axis.
+        directions = _oriented_rows(np.concatenate([tu.T, ru.T]))
+        t_dirs, r_dirs = directions[:3], directions[3:]
+        moments = [B.T @ d for d in t_dirs]  # of the wrench [λ d; Bᵀ d] a translation d causes
+        deltas = [-A_pinv @ (B @ u) for u in r_dirs]  # translations relax: A δ + B u = 0
+        crossed = np.cross(directions, np.array(moments + deltas))
+        # A translation's force line: d × m / λ from the centre; a rotation's axis: u × δ.
+        offsets = crossed[:3] / np.where(keep, tv, 1.0)[:, None]
+        offsets[~keep] = 0.0
+        r_pitches = np.array([u @ delta for u, delta in zip(r_dirs, deltas, strict=True)])
         arrays = (
             tv,
             t_dirs,
-            _feet(t_dirs, np.array(t_points)),
+            _feet(t_dirs, centre + offsets),
             rv,
             r_dirs,
-            _feet(r_dirs, np.array(r_points)),
-            np.array(r_pitches),
+            _feet(r_dirs, centre + crossed[3:]),
+            r_pitches,
         )
         for arr in arrays:
             arr.setflags(write=False)
@@ -354,10 +352,15 @@ def _log_score(x: float, full: float) -> float:
 
 def _oriented(v: np.ndarray) -> np.ndarray:
     """Unit vector with its largest-magnitude component positive (axes are undirected)."""
-    u = np.array(v, dtype=float)
-    u /= np.linalg.norm(u)
-    if u[np.argmax(np.abs(u))] < 0.0:
-        u = -u
+    return _oriented_rows(np.asarray(v)[None])[0]
+
+
+def _oriented_rows(vectors: np.ndarray) -> np.ndarray:
+    """:func:`_oriented` of each row (k, 3)."""
+    u = np.array(vectors, dtype=float, order="C")  # rows contiguous, as np.linalg.norm sums
+    u /= np.array([math.sqrt(row @ row) for row in u])[:, None]  # = np.linalg.norm(row)
+    flip = u[np.arange(len(u)), np.argmax(np.abs(u), axis=1)] < 0.0
+    u[flip] = -u[flip]
     return u
 
 
@@ -467,7 +470,7 @@ def _shares(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     mags = np.abs(np.asarray(values, dtype=float))
     total = float(mags.sum())
     stiff = mags / total if total > 0.0 else np.full(3, 1.0 / 3.0)
-    if np.any(mags <= 1e-300):  # a vanishing axis takes all the compliance
+    if (mags <= 1e-300).any():  # a vanishing axis takes all the compliance
         compliant = (mags <= 1e-300).astype(float)
         compliant /= compliant.sum()
     else:
@@ -868,11 +871,10 @@ def classify(
             raise InvalidArgumentError(
                 f"library[{n}]", f"must be a LibraryConstraint, got {type(entry).__name__}"
             )
-    screws = invariant_eigenscrews(K, wrench, length_scale=th.length_scale_in_unit)
-    K = np.asarray(K, dtype=float)
-    w = None if wrench is None else np.asarray(wrench, dtype=float)
-    K_centre = shift_stiffness(K, -np.asarray(screws.center), w)
-    blocks = BlockAxes.from_stiffness(0.5 * (K_centre + K_centre.T), np.asarray(screws.center))
+    K = as_matrix(K, "K", (6, 6))
+    w = None if wrench is None else as_vector(wrench, "wrench", 6)
+    screws, K_centre = _invariant_eigenscrews(K, w, th.length_scale_in_unit)
+    blocks = BlockAxes.from_stiffness(K_centre, np.asarray(screws.center))
     axes = AxisSet.from_screws(screws, th, blocks)
     matches = [m for m in (entry.match(axes) for entry in entries) if m is not None]
     if not matches:

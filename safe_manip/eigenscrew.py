@@ -527,10 +527,18 @@ def invariant_eigenscrews(
     K = as_matrix(K, "K", (6, 6))
     w = None if wrench is None else as_vector(wrench, "wrench", 6)
     L = as_positive(length_scale, "length_scale")
+    return _invariant_eigenscrews(K, w, L)[0]
+
+
+def _invariant_eigenscrews(
+    K: np.ndarray, wrench: np.ndarray | None, length_scale: float
+) -> tuple[Eigenscrews, np.ndarray]:
+    """:func:`invariant_eigenscrews` (arguments valid already), and the symmetric part of K
+    about its centre (6, 6), which the constraint library reads too."""
     Ks, asym = _symmetric_part(K)
-    c, Kc = _about_centres(Ks[None], K[None], w)
+    c, Kc = _about_centres(Ks[None], K[None], wrench)
     k_ref = float(_translational_stiffness(Ks[None])[0])
-    return _decompose(Kc[0], L, c[0], k_ref, asym, True)
+    return _decompose(Kc[0], length_scale, c[0], k_ref, asym, True), Kc[0]
 
 
 def _about_centres(
