@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 import safe_manip as sm
-from safe_manip.atlas import StiffnessAtlas, screws_match
+from safe_manip.atlas import StiffnessAtlas, _Eigenspaces, _matches, _ScrewTable, screws_match
+from safe_manip.constraints import classify
+from safe_manip.eigenscrew import AxisThresholds, invariant_eigenscrews
 from safe_manip.spatial import apply_twist, pose_error
 
 
@@ -146,3 +152,225 @@ def test_manipulator_exposes_the_atlas_and_the_constraint():
     assert manip.atlas.labels == ["flexible_hinge"]
     assert result is not None
     assert result.constraint is None or result.constraint.kind == "flexible_hinge"
+
+
+# ------------------------------------------------------------------------------------------
+# The fast path against a straightforward reference (regions kept side by side, two K per
+# decomposition, only the two eigenspaces around each λ tested): the same decisions.
+# ------------------------------------------------------------------------------------------
+
+
+def _reference_match(
+    region: np.ndarray,
+    local: np.ndarray,
+    gamma: float,
+    floor: float,
+    margins: list[float] | None = None,
+) -> bool:
+    """Eq. 14 with the eigenvector free within its eigenspace, as the atlas documents it, one
+    region screw and one local eigenspace at a time: QR for each eigenspace's basis, every
+    eigenspace tried with its value nearest λ_i (the smaller on a tie). ``margins`` collects
+    how far each comparison was from its threshold (relative), to leave out round-off ties."""
+    margins = [] if margins is None else margins
+    local = local[:, np.einsum("ij,ij->j", local, local) > 0.0]
+    if local.shape[1] == 0 or region.shape[1] == 0:
+        return local.shape[1] == region.shape[1] == 0
+    values = np.linalg.norm(local, axis=0)
+    scale = floor * values.max()
+    order = list(np.argsort(values))
+    groups = [[order[0]]]
+    for previous, current in itertools.pairwise(order):
+        limit = gamma * max(values[current], scale)
+        margins.append(abs(values[current] - values[previous] - limit) / limit)
+        if values[current] - values[previous] < limit:
+            groups[-1].append(current)
+        else:
+            groups.append([current])
+    matched = True
+    for s in region.T:
+        value = np.linalg.norm(s)
+        unit = s / value if value > 0.0 else s
+        found = False
+        for members in groups:
+            basis = np.linalg.qr(local[:, members] / values[members])[0]
+            group_values = values[members]
+            nearest = group_values[np.argmin(np.abs(group_values - value))]
+            alignment = np.linalg.norm(basis.T @ unit)
+            distance = value**2 + nearest**2 - 2.0 * value * nearest * alignment
+            threshold = (gamma * max(nearest, scale)) ** 2
+            margins.append(abs(distance - threshold) / threshold)
+            found |= bool(distance < threshold)
+        matched &= found
+    return matched
+
+
+def _clear(region: np.ndarray, local: np.ndarray, gamma: float, floor: float) -> bool:
+    """No comparison of the reference within round-off of its threshold."""
+    margins: list[float] = []
+    _reference_match(region, local, gamma, floor, margins)
+    return min(margins, default=1.0) > 1e-9
+
+
+def _screws_of_one_k(rng: np.random.Generator, n: int) -> np.ndarray:
+    """λ-scaled eigenscrews of one random K (6, n), with clusters of near-equal λ."""
+    basis = np.linalg.qr(rng.normal(size=(6, 6)))[0][:, :n]
+    centres = 10.0 ** rng.uniform(1.0, 3.5, size=3)
+    values = centres[rng.integers(0, 3, size=n)] * (1.0 + rng.uniform(-0.2, 0.2, size=n))
+    return basis * values
+
+
+def _near(rng: np.random.Generator, screws: np.ndarray) -> np.ndarray:
+    """Screws like ``screws``: turned within 2-D planes, rescaled, signs flipped, some dropped."""
+    out = screws.copy()
+    if out.shape[1] >= 2 and rng.random() < 0.5:
+        i, j = rng.choice(out.shape[1], size=2, replace=False)
+        angle = rng.uniform(-0.6, 0.6)
+        c, s = np.cos(angle), np.sin(angle)
+        out[:, [i, j]] = out[:, [i, j]] @ np.array([[c, -s], [s, c]])
+    out *= rng.choice([-1.0, 1.0], size=out.shape[1]) * rng.uniform(0.7, 1.35, out.shape[1])
+    keep = rng.random(out.shape[1]) < 0.85
+    return out[:, keep] if keep.any() else out[:, :1]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 6),
+    st.integers(1, 12),
+    st.sampled_from([0.0, 0.1]),
+    st.sampled_from([0.1, 0.25, 0.6]),
+)
+def test_matching_equals_the_straightforward_eq14(seed, n_local, n_regions, floor, gamma):
+    rng = np.random.default_rng(seed)
+    local = _screws_of_one_k(rng, n_local)
+    regions = [
+        _near(rng, local) if rng.random() < 0.6 else _screws_of_one_k(rng, int(rng.integers(1, 7)))
+        for _ in range(n_regions)
+    ]
+    assume(all(_clear(r, local, gamma, floor) for r in regions))  # no round-off ties
+    expected = [_reference_match(r, local, gamma, floor) for r in regions]
+    # The atlas' own path: local screws orthonormal, every region in one table.
+    spaces = _Eigenspaces.of(local, gamma, floor, orthonormal=True)
+    table = _ScrewTable(regions)
+    assert list(_matches(table.counts, table.all_found(spaces), spaces.empty)) == expected
+    # The public one: any screws (hand-made ones get their eigenspaces orthonormalised).
+    assert [screws_match(r, local, gamma, floor) for r in regions] == expected
+    skewed = local.copy()
+    skewed[:, 0] += 0.3 * skewed[:, -1] * np.linalg.norm(local[:, 0]) / np.linalg.norm(local[:, -1])
+    assume(all(_clear(r, skewed, gamma, floor) for r in regions))
+    assert [screws_match(r, skewed, gamma, floor) for r in regions] == [
+        _reference_match(r, skewed, gamma, floor) for r in regions
+    ]
+
+
+class _ReferenceAtlas:
+    """Algorithm 2 as StiffnessAtlas documents it, written plainly: each region compared
+    alone (:func:`_reference_match`), every K decomposed by the public
+    :func:`~safe_manip.eigenscrew.invariant_eigenscrews` when it is needed."""
+
+    def __init__(self, gamma: float = 0.25, confirm: int = 3, accuracy: float = 0.1) -> None:
+        self.gamma, self.confirm, self.accuracy = gamma, confirm, accuracy
+        self.th = AxisThresholds()
+        self.regions: list[dict] = []
+        self.unmatched: list[tuple[np.ndarray, np.ndarray | None]] = []
+        self.pending = np.zeros((6, 0))
+
+    def screws(self, K: np.ndarray, wrench: np.ndarray | None) -> np.ndarray:
+        s = invariant_eigenscrews(K, wrench, length_scale=self.th.length_scale)
+        keep = s.values >= self.th.gamma_c * max(s.translational_stiffness, 1e-12)
+        return s.vectors[:, keep] * s.values[keep]
+
+    def update(self, K: np.ndarray, wrench: np.ndarray | None) -> int | None:
+        local = self.screws(K, wrench)
+        for index, region in enumerate(self.regions):
+            if _reference_match(region["screws"], local, self.gamma, self.accuracy):
+                region["n"] += 1
+                region["stiffness"] = region["stiffness"] + 0.2 * (K - region["stiffness"])
+                region["screws"] = self.screws(region["stiffness"], wrench)
+                if region["n"] % 10 == 0:
+                    region["constraint"] = classify(region["stiffness"], wrench)
+                self.unmatched.clear()
+                return index
+        if self.unmatched and not _reference_match(self.pending, local, self.gamma, self.accuracy):
+            self.unmatched.clear()
+        self.unmatched.append((K, wrench))
+        self.pending = local
+        if len(self.unmatched) < self.confirm:
+            return None
+        mean = np.mean([k for k, _ in self.unmatched], axis=0)
+        wrench = self.unmatched[-1][1]
+        self.regions.append(
+            {
+                "n": len(self.unmatched),
+                "stiffness": mean,
+                "screws": self.screws(mean, wrench),
+                "constraint": classify(mean, wrench),
+            }
+        )
+        self.unmatched.clear()
+        return len(self.regions) - 1
+
+
+def _noisy(stream, seed: int, level: float = 0.02):
+    """An estimate's error: ``level`` of ‖K̃‖ on each entry of K̃ (rotations weighted by L)."""
+    rng = np.random.default_rng(seed)
+    lengths = np.array([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])  # W⁻¹ [1, m]
+    for pose, K, wrench in stream:
+        K_tilde = K / np.outer(lengths, lengths)
+        noise = rng.normal(size=(6, 6)) * level * np.linalg.norm(K_tilde) / 6.0
+        yield pose, K + noise * np.outer(lengths, lengths), wrench + rng.normal(size=6) * 0.1
+
+
+@pytest.mark.parametrize(
+    ("name", "noise"),
+    [("regions", None), ("regions", 1), ("triangle_goal_a", 2), ("flexible_hinge", 3)],
+)
+def test_the_atlas_decides_as_the_straightforward_algorithm_2(name, noise):
+    """Along a shipped problem's path and back, exact or with an estimate's noise: every update
+    returns the same region, and the regions end with the same mean, screws (bit for bit: the
+    same decomposition) and constraint."""
+    stream = list(_path(sm.load_problem(f"problems/{name}.toml"), n=120, back=True))
+    if noise is not None:
+        stream = list(_noisy(stream, noise))
+    atlas, reference = StiffnessAtlas(), _ReferenceAtlas()
+    for pose, K, wrench in stream:
+        region = atlas.update(pose, K, wrench)
+        assert (None if region is None else region.index) == reference.update(K, wrench)
+    assert len(atlas.regions) == len(reference.regions) >= 1
+    for region, expected in zip(atlas.regions, reference.regions, strict=True):
+        assert expected["screws"].shape[1] > 0  # (a region without screws is a special case)
+        assert len(region.poses) == expected["n"]
+        np.testing.assert_array_equal(region.stiffness, expected["stiffness"])
+        np.testing.assert_array_equal(region.screws, expected["screws"])
+        assert region.constraint.kind == expected["constraint"].kind
+        assert region.constraint.axis_classes == expected["constraint"].axis_classes
+        for field in ("axis", "point"):
+            mine, theirs = getattr(region.constraint, field), getattr(expected["constraint"], field)
+            assert (mine is None) == (theirs is None)
+            if mine is not None:
+                np.testing.assert_array_equal(mine, theirs)
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.floats(1.05, 1.3),
+    st.floats(0.0, 1.0),
+    st.floats(0.17, 0.27),  # [rad]: where the nearer value can fail and the farther pass
+)
+def test_in_an_eigenspace_only_its_value_nearest_lambda_counts(seed, spread, where, tilt):
+    """A region screw between the two values of one local eigenspace, tilted out of it: its
+    nearer value decides, even where the farther one (with its larger threshold) would pass."""
+    rng = np.random.default_rng(seed)
+    basis = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    low = 10.0 ** rng.uniform(1.0, 3.0)
+    local = basis[:, :3] * np.array([low, low * spread, low * 20.0])  # one pair, one apart
+    value = low * (1.0 + where * (spread - 1.0))
+    in_plane = basis[:, :2] @ rng.normal(size=2)
+    direction = np.cos(tilt) * in_plane / np.linalg.norm(in_plane) + np.sin(tilt) * basis[:, 3]
+    region = value * direction[:, None]
+    assume(_clear(region, local, 0.25, 0.0))
+    expected = _reference_match(region, local, 0.25, 0.0)
+    spaces = _Eigenspaces.of(local, 0.25, 0.0, orthonormal=True)
+    table = _ScrewTable([region])
+    assert _matches(table.counts, table.all_found(spaces), spaces.empty)[0] == expected

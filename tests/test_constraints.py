@@ -550,3 +550,59 @@ def test_rules_run_in_library_order():
     e = classify(paper_stiffness("flexible_hinge"))
     assert e.kind == "flexible_hinge"
     assert "membrane" in dict(e.alternatives)
+
+
+def _block_axes_one_by_one(K_centre: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, ...]:
+    """BlockAxes written axis by axis (each direction oriented, each line's point computed
+    alone), as the reference of the vectorised reading."""
+    A, B, D = K_centre[:3, :3], K_centre[:3, 3:], K_centre[3:, 3:]
+    tv, tu = np.linalg.eigh(A)
+    a_top = max(float(np.max(np.abs(tv))), 1e-300)
+    keep = np.abs(tv) > 1e-9 * a_top
+    inv = np.zeros(3)
+    inv[keep] = 1.0 / tv[keep]
+    A_pinv = (tu * inv) @ tu.T
+    S = D - B.T @ A_pinv @ B
+    rv, ru = np.linalg.eigh(0.5 * (S + S.T))
+
+    def oriented(v):
+        u = np.array(v, dtype=float)
+        u /= np.linalg.norm(u)
+        return -u if u[np.argmax(np.abs(u))] < 0.0 else u
+
+    def feet(directions, points):
+        return points - np.einsum("ij,ij->i", points, directions)[:, None] * directions
+
+    t_dirs = np.array([oriented(u) for u in tu.T])
+    t_points = [
+        centre + (np.cross(d, B.T @ d) / value if abs(value) > 1e-9 * a_top else np.zeros(3))
+        for value, d in zip(tv.tolist(), t_dirs, strict=True)
+    ]
+    r_dirs = np.array([oriented(u) for u in ru.T])
+    deltas = [-A_pinv @ (B @ u) for u in r_dirs]
+    r_points = [centre + np.cross(u, delta) for u, delta in zip(r_dirs, deltas, strict=True)]
+    r_pitches = [float(u @ delta) for u, delta in zip(r_dirs, deltas, strict=True)]
+    return (
+        tv,
+        t_dirs,
+        feet(t_dirs, np.array(t_points)),
+        rv,
+        r_dirs,
+        feet(r_dirs, np.array(r_points)),
+        np.array(r_pitches),
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(environments())
+def test_block_axes_equal_their_axis_by_axis_reading(case):
+    env, pose, _ = case
+    w, K = env.wrench_and_stiffness(pose)
+    for wrench in (w, None):
+        screws = classify(K, wrench).screws
+        K_centre = shift_stiffness(K, -screws.center, wrench)
+        K_centre = 0.5 * (K_centre + K_centre.T)
+        blocks = BlockAxes.from_stiffness(K_centre, screws.center)
+        expected = _block_axes_one_by_one(K_centre, screws.center)
+        for field, value in zip(BlockAxes._fields, expected, strict=True):
+            np.testing.assert_array_equal(getattr(blocks, field), value, err_msg=field)

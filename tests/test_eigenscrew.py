@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -11,10 +13,12 @@ from hypothesis import strategies as st
 from old_spatial import old_cross3, old_shift_stiffness, old_shift_wrench
 
 from safe_manip.eigenscrew import (
+    DEFAULT_LENGTH_SCALE,
     AxisClass,
     AxisThresholds,
     Line,
     _cross_columns,
+    _invariant_axes,
     axis_angle,
     centre_of_stiffness,
     classify_axes,
@@ -530,3 +534,17 @@ def test_eigenscrew_screws_match_the_hand_written_shifts():
                 np.testing.assert_array_equal(screws.twist(i), _old_twist(screws, i))
                 np.testing.assert_array_equal(screws.wrench(i), _old_wrench(screws, i))
             np.testing.assert_allclose(screws.points, _old_line_feet(screws), rtol=0.0, atol=1e-12)
+
+
+def test_a_stack_of_k_decomposes_as_each_k_alone():
+    """The internals take stacks so the atlas decomposes two K in one pass; each slice must be
+    the single K's decomposition bit for bit (the same products and LAPACK calls per matrix)."""
+    samples = list(_stiffness_samples(n=40, seed=20261219))
+    for (K1, w), (K2, _) in itertools.pairwise(samples):
+        axes, translational = _invariant_axes(np.stack([K1, K2]), w, DEFAULT_LENGTH_SCALE)
+        for k, K in enumerate((K1, K2)):
+            alone = invariant_eigenscrews(K, w)
+            np.testing.assert_array_equal(axes.values[k], alone.values)
+            np.testing.assert_array_equal(axes.vectors[k], alone.vectors)
+            assert translational[k] == alone.translational_stiffness
+            np.testing.assert_array_equal(centre_of_stiffness(K, w), alone.center)
