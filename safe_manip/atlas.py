@@ -329,12 +329,11 @@ class StiffnessAtlas:
         # is decomposed with K in one call (numpy's cost is per call, not per matrix); if the
         # pose joins another region, that one's is decomposed when it does.
         guess = self.active
-        stack = [K]
-        if guess is not None:
-            mean = self._blended(guess.stiffness, K)
-            if np.isfinite(mean).all():  # else _join says so, as it would without the guess
-                stack.append(mean)
-        screws = self._screws(np.array(stack) if len(stack) > 1 else K[None], wrench)
+        guess_mean = None if guess is None else self._blended(guess.stiffness, K)
+        if guess_mean is not None and not np.isfinite(guess_mean).all():
+            guess_mean = None  # then the join says so, as it would without the guess
+        stack = K[None] if guess_mean is None else np.array([K, guess_mean])
+        screws = self._screws(stack, wrench)
         local = screws[0]
         spaces = _Eigenspaces.of(local, self.gamma, self.accuracy, orthonormal=True)
         sets = self._screw_sets()
@@ -344,8 +343,11 @@ class StiffnessAtlas:
         matches = np.flatnonzero(_matches(counts[1:], found[1:], spaces.empty))
         if len(matches):  # the first region that matches wins
             region = self.regions[int(matches[0])]
-            guessed = screws[1] if region is guess and len(screws) > 1 else None
-            self._join(region, pose, K, wrench, guessed)
+            if region is guess and guess_mean is not None:
+                self._join(region, pose, guess_mean, screws[1], wrench)
+            else:
+                mean = as_matrix(self._blended(region.stiffness, K), "K", (6, 6))
+                self._join(region, pose, mean, self._screws(mean[None], wrench)[0], wrench)
             self._unmatched.clear()
             self.active = region
             return region
@@ -378,15 +380,13 @@ class StiffnessAtlas:
         self,
         region: Region,
         pose: pin.SE3,
-        K: np.ndarray,
+        stiffness: np.ndarray,
+        screws: np.ndarray,
         wrench: np.ndarray | None,
-        screws: np.ndarray | None = None,
     ) -> None:
-        """``region`` takes the pose; ``screws``: those of its new mean, if already known."""
+        """``region`` takes the pose: its running mean is now ``stiffness``, with ``screws``."""
         region.poses.append(pose.copy())
-        region.stiffness = self._blended(region.stiffness, K)
-        if screws is None:
-            screws = self._screws(as_matrix(region.stiffness, "K", (6, 6))[None], wrench)[0]
+        region.stiffness = stiffness
         region.screws = screws
         self._screw_sets().set(1 + region.index, region.screws)
         if len(region.poses) % 10 == 0:  # re-classify, decimated
