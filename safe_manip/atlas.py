@@ -243,6 +243,9 @@ class Region:
         poses: the gripper poses (world) at which the region was seen.
         stiffness: running (exponential) mean of the K seen in the region (6, 6).
         screws: λ-scaled significant eigenscrews the region is matched by (6, n).
+
+    The atlas writes these (and keeps the screws of all its regions side by side for
+    matching): read them, do not assign them.
     """
 
     index: int
