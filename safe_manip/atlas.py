@@ -59,10 +59,12 @@ class _Eigenspaces(NamedTuple):
     """The local screws (6, n) grouped by eigenvalue, as Eq. 14 compares a region with them.
 
     Values within γ of each other (or of the floor, ``floor`` × the largest, for soft ones)
-    share a group. Within a group the eigenvectors are not individually defined — an estimate
-    of a repeated eigenvalue (a hinge's two equal translational stiffnesses, a membrane's
-    in-plane pair) picks an arbitrary basis of the eigenspace, which a different noisy estimate
-    rotates — only their span is, given by an orthonormal basis of the group's unit screws.
+    share a group, so a group's first value λ_k lies at least γ max(λ_k, floor × the largest)
+    above the previous group's last. Within a group the eigenvectors are not individually
+    defined — an estimate of a repeated eigenvalue (a hinge's two equal translational
+    stiffnesses, a membrane's in-plane pair) picks an arbitrary basis of the eigenspace, which a
+    different noisy estimate rotates — only their span is, given by an orthonormal basis of the
+    group's unit screws.
 
     Attributes:
         values: (n,) the local screws' norms λ_k, ascending; a group is a run of them.
@@ -196,10 +198,10 @@ class _ScrewTable:
             return np.zeros(R, dtype=bool)
         unit = self._units[:, :M]  # every set's screws e_i (6, M)
         value = self._values[:M]  # λ_i
-        # Only the two local values around λ_i can be within γ of it, and their groups: the
-        # groups lie more than γ apart (see _Eigenspaces), so the nearest value of any other
-        # group is further from λ_i than that. Candidates (2, M): the values ranked just below
-        # and just above λ_i.
+        # Only the two local values ranked around λ_i, and their groups, can pass: the groups
+        # lie at least γ max(λ, scale) apart (see _Eigenspaces), so any other group's nearest
+        # value λ_k is further than γ max(λ_k, scale) from λ_i, and as the alignment is at most
+        # 1 its distance is at least (λ_i − λ_k)². Candidates (2, M): ranked below and above.
         rank = np.searchsorted(local.values, value)
         candidate = np.minimum(np.maximum(rank + _BELOW_ABOVE, 0), local.values.size - 1)
         nearest = local.values[candidate]
