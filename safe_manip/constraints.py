@@ -465,9 +465,18 @@ class FreeConstraint(LibraryConstraint):
         return self._match(confidence, max_stiffness=axes.si_stiffness(max(top, 0.0), True))
 
 
+#: Stiffnesses below this fraction of their block's largest are zero but for round-off (a K
+#: assembled, shifted or rotated in double precision carries errors of ~1e-13 of its norm) and
+#: count as equal: their ratio, which the frame decides, must decide no rule. Physical ratios
+#: within a block are many decades above it (the softest shipped: 0.04).
+ROUND_OFF = 1e-10
+
+
 def _shares(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Magnitudes |k| (3,) and each axis' share of the total stiffness and compliance."""
+    """Magnitudes |k| (3,), floored at :data:`ROUND_OFF` of the largest, and each axis' share
+    of the total stiffness and compliance."""
     mags = np.abs(np.asarray(values, dtype=float))
+    mags = np.maximum(mags, ROUND_OFF * float(mags.max()))
     total = float(mags.sum())
     stiff = mags / total if total > 0.0 else np.full(3, 1.0 / 3.0)
     if (mags <= 1e-300).any():  # a vanishing axis takes all the compliance

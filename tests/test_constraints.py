@@ -374,9 +374,7 @@ def _check_estimate(e: ConstraintEstimate) -> None:
     assert all(np.all(np.isfinite(line.point)) for line in e.screws.lines)
 
 
-# derandomize: the examples are fixed, so that a flip of the kind on round-off found once (below)
-# is tracked as such and not drawn again by chance on every run.
-@settings(max_examples=40, deadline=None, derandomize=True)
+@settings(max_examples=40, deadline=None)
 @given(environments())
 def test_random_compositions(case):
     env, pose, rng = case
@@ -400,7 +398,8 @@ def test_random_compositions(case):
 # One bushing holding one translation, preloaded by 140 N, at a random pose (hypothesis found it:
 # test_random_compositions with reproduce_failure('6.177.0', b'AEFBQQBBAQAAAQAAAA==')). Its
 # translational block has one stiff axis (1942 N/m) and two that are zero but for round-off,
-# whose ratio decides the rules: the same K read in a rotated, shifted frame is a membrane.
+# whose ratio decided the rules (the same K read in a rotated, shifted frame was a membrane)
+# until constraints.ROUND_OFF floored them.
 _ROUND_OFF_CASE = {
     "K": np.array(
         [
@@ -475,11 +474,6 @@ _ROUND_OFF_CASE = {
 }
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: two translational stiffnesses that are zero but for round-off decide between "
-    "linear spring and membrane, so the kind is not frame-invariant for this K",
-)
 def test_round_off_zeros_do_not_decide_the_kind():
     case = _ROUND_OFF_CASE
     K, w, offset, R = case["K"], case["wrench"], case["offset"], case["rotation"]
