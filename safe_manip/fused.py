@@ -113,11 +113,14 @@ N_FLOATS = 12
 # Counters (int64).
 I_REJECTED, I_TICKS, I_RLS_TICK, I_UPDATES, I_EXPLORE_UNTIL = range(5)
 I_FLUSH_UNTIL, I_GATED, I_CHANGES, I_HAS_READING = range(5, 9)
-N_INTS = 9
+# The start-up lag check's tick (−1 once it is done, or without one) and its two means' counts.
+I_LAG_TICK, I_LAG_COUNT_FIRST, I_LAG_COUNT_SECOND = range(9, 12)
+N_INTS = 12
 # 6-vectors.
 V_LAST_WRENCH, V_LAST_READING, V_LEAD, V_POSE_NOW, V_POSE_FILTERED = range(5)
 V_ENERGY_WRENCH, V_SCALE, V_DISPLACEMENT, V_OMEGA = range(5, 9)
-N_VECS = 9
+V_LAG_FIRST, V_LAG_SECOND, V_LAG_VELOCITY = range(9, 12)  # the lag check's sums, its step
+N_VECS = 12
 # 6 × 6 matrices: the RLS covariance, Θ, K̂.
 M_P, M_THETA, M_K = range(3)
 # Poses as [R (row-major, 9); p (3)]: the last pose each part saw, the references, the goal.
@@ -177,8 +180,15 @@ _MA_RINGS = (R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R
     C_DAQP,
     C_WARM_DELAY,
     C_ESTIMATE,
-) = range(41)
-N_PARAMS = 41
+    C_LAG_MOVE,
+    C_LAG_SETTLE,
+    C_LAG_FIRST_LOW,
+    C_LAG_FIRST_HIGH,
+    C_LAG_SECOND_LOW,
+    C_LAG_SECOND_HIGH,
+    C_LAG_HOLD,
+) = range(48)
+N_PARAMS = 48
 
 # What advance() found.
 ADVANCE_OK, ADVANCE_READABLE, ADVANCE_GOAL = 0, 1, 2
@@ -741,7 +751,7 @@ def measure(
 
     flags[G_STALE] = 1 if stale else 0
     out[0] = w_plan
-    if c[C_ESTIMATE] > 0.0:
+    if c[C_ESTIMATE] > 0.0 and ints[I_LAG_TICK] < 0:  # (the lag check updates no estimate)
         _estimate(R, p, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c)
     return ADVANCE_OK, budget
 
@@ -1067,6 +1077,50 @@ def warm_up(
 
 
 @njit(cache=True)
+def lag_check(
+    q: np.ndarray,
+    J: np.ndarray,
+    reading: np.ndarray,
+    budget: float,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    c: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    qdot: np.ndarray,
+) -> None:
+    """After :func:`measure`, a tick of the start-up lag check (LagCheck.twist, then
+    SafeManipulator._move) — not its verdict's tick (``C_LAG_HOLD``) nor the tick it ends on,
+    which run readable: the step out, the hold, the step back, the settling, with the readings
+    of the two windows summed. Writes q̇ and ``out[0]`` (the achieved twist)."""
+    k = ints[I_LAG_TICK]
+    ints[I_LAG_TICK] = k + 1
+    if c[C_LAG_FIRST_LOW] <= k < c[C_LAG_FIRST_HIGH]:
+        vecs[V_LAG_FIRST] += reading
+        ints[I_LAG_COUNT_FIRST] += 1
+    if c[C_LAG_SECOND_LOW] <= k < c[C_LAG_SECOND_HIGH]:
+        vecs[V_LAG_SECOND] += reading
+        ints[I_LAG_COUNT_SECOND] += 1
+    twist = np.zeros(6)
+    if k < c[C_LAG_MOVE]:
+        twist[:] = vecs[V_LAG_VELOCITY]
+    elif c[C_LAG_HOLD] < k <= c[C_LAG_HOLD] + c[C_LAG_MOVE]:
+        twist[:] = -vecs[V_LAG_VELOCITY]
+    row_scale = arm[3, :6]
+    J_s = np.empty_like(J)
+    for i in range(6):
+        J_s[i] = row_scale[i] * J[i]
+    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
+    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
+    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
+        moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
+        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+    out[0] = achieved
+
+
+@njit(cache=True)
 def finish(
     raw: bool,
     x: np.ndarray,
@@ -1349,6 +1403,7 @@ class FusedState:
         self.rings = tuple(np.zeros(caps[r]) for r in range(N_RINGS))
         self.meta = np.zeros((N_RINGS, 2), dtype=np.int64)
         self.sums = np.zeros((len(_MA_RINGS), 6))
+        self.rls_loaded = False  #: whether the arrays hold an RLS estimator's state
 
     @property
     def arrays(
@@ -1401,8 +1456,17 @@ class FusedState:
         poses[P_MONITOR] = _pose_row(monitor._last_pose)
         poses[P_ENERGY] = _pose_row(energy._last[0])
         poses[P_LAG_REF] = 0.0 if lag._reference is None else _pose_row(lag._reference)
-        if isinstance(est, RecursiveLeastSquares):
+        # The RLS state exists from its first update on (after the lag check).
+        self.rls_loaded = isinstance(est, RecursiveLeastSquares) and est._reference is not None
+        if self.rls_loaded:
             self._load_rls(est)
+        check = manip.lag_check
+        ints[I_LAG_TICK] = -1
+        if check is not None and not check.done:
+            ints[I_LAG_TICK] = check._tick
+            ints[I_LAG_COUNT_FIRST], ints[I_LAG_COUNT_SECOND] = check._counts
+            vecs[V_LAG_FIRST], vecs[V_LAG_SECOND] = check._sums
+            vecs[V_LAG_VELOCITY] = check._velocity
         trail = manip.trail
         last = trail._trail[-1] if trail._trail else trail._start
         assert last is not None
@@ -1472,8 +1536,13 @@ class FusedState:
         if ints[I_HAS_READING]:
             manip._last_reading = vecs[V_LAST_READING].copy()
         lag._lead = vecs[V_LEAD].copy()
-        if isinstance(est, RecursiveLeastSquares):
+        if self.rls_loaded:
             self._store_rls(est)
+        check = manip.lag_check
+        if check is not None and ints[I_LAG_TICK] >= 0:
+            check._tick = int(ints[I_LAG_TICK])
+            check._counts = [int(ints[I_LAG_COUNT_FIRST]), int(ints[I_LAG_COUNT_SECOND])]
+            check._sums = [vecs[V_LAG_FIRST].copy(), vecs[V_LAG_SECOND].copy()]
         manip._psd_cache = None
         bound._last_pose = _se3(poses[P_BOUND])
         monitor._last_pose = _se3(poses[P_MONITOR])
@@ -1566,6 +1635,19 @@ def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
         C_RECOVERY_TOL: RECOVERY_TOL,
         C_DAQP: daqp,
     }
+    check = manip.lag_check
+    if check is not None:
+        values.update(
+            {
+                C_LAG_MOVE: check._move,
+                C_LAG_SETTLE: check._settle,
+                C_LAG_FIRST_LOW: check._first[0],
+                C_LAG_FIRST_HIGH: check._first[1],
+                C_LAG_SECOND_LOW: check._second[0],
+                C_LAG_SECOND_HIGH: check._second[1],
+                C_LAG_HOLD: check._hold,
+            }
+        )
     if isinstance(est, RecursiveLeastSquares):
         values.update(
             {
@@ -1665,24 +1747,33 @@ class FusedTick:
         m = self.manip
         est = self._inner
         check = m.lag_check
+        checking = check is not None and not check.done and not check.failed
+        ready = est._reference is not None if self._rls else est.ready
         return bool(
-            (check is None or (check.done and not check.failed))
+            (
+                (checking and not self._lag_verdict_or_end(check._tick))  # type: ignore[union-attr]
+                or ((check is None or (check.done and not check.failed)) and ready)
+            )
             and not m._retracing
             and m.monitor.failed is None
             and m._last_wrench is not None
             and m.bound._last_pose is not None
             and m.monitor._last_pose is not None
             and m.energy._last is not None
-            and (est._reference is not None if self._rls else est.ready)
             and (m.trail._trail or m.trail._start is not None)
             and math.isfinite(m.bound.value)
         )
+
+    def _lag_verdict_or_end(self, k: int) -> bool:
+        """Whether the lag check's tick k is its verdict's or the one it ends on (readable)."""
+        c = self.constants
+        return bool(k == c[C_LAG_HOLD] or k > c[C_LAG_HOLD] + c[C_LAG_MOVE] + c[C_LAG_SETTLE])
 
     def load(self) -> None:
         """Take the state over from the readable parts."""
         self.state.load(self.manip)
         self.active = True
-        if self._rls:  # the filter works on the arrays meanwhile (its uncertainty stays current)
+        if self.state.rls_loaded:  # the filter works on the arrays (its uncertainty stays current)
             self._inner.filter.P = self.state.mats[M_P]
             self._inner.filter.theta = self.state.mats[M_THETA]
 
@@ -1694,7 +1785,7 @@ class FusedTick:
         m.energy.energy = float(F[F_ENERGY])
         m.bound.value = float(F[F_VALUE])
         m.alpha = float(F[F_ALPHA])
-        if not self._rls:  # a probe's K̂ is fixed
+        if not self.state.rls_loaded:  # a probe's K̂ is fixed; no RLS state before its first update
             return
         est._K = K
         est._updates = int(ints[I_UPDATES])
@@ -1732,14 +1823,20 @@ class FusedTick:
         ):
             self.store()
             return None
+        s = self.state
+        lag_tick = s.ints[I_LAG_TICK]
+        if lag_tick >= 0 and self._lag_verdict_or_end(lag_tick):
+            self.store()  # the lag check's verdict, or its end: the readable tick
+            return None
         J = pin.computeFrameJacobian(
             self._model, self._data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         placement = pin.updateFramePlacement(self._model, self._data, self._frame)
         R, p = placement.rotation, placement.translation
-        s = self.state
         out, flags, c = self._out, self._flags, self.constants
         qdot = np.zeros(n)
+        if lag_tick >= 0:
+            return self._lag_check(q, R, p, J, wrench, qdot)
         warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
         if warm and not self._layers and self._native is not None:  # one compiled call
             code, done, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds = (
@@ -1961,6 +2058,52 @@ class FusedTick:
             t.task_error,
             slack,
             message,
+        )
+
+    def _lag_check(
+        self,
+        q: np.ndarray,
+        R: np.ndarray,
+        p: np.ndarray,
+        J: np.ndarray,
+        wrench: np.ndarray,
+        qdot: np.ndarray,
+    ) -> StepResult | None:
+        """A tick of the start-up lag check: :func:`measure` (no estimator update), then
+        :func:`lag_check`; the probing status. K̂ is read once, as the readable tick reads it."""
+        m, s, c, flags = self.manip, self.state, self.constants, self._flags
+        K = np.array(m.estimator.stiffness, dtype=float) if self._layers else s.mats[M_K].copy()
+        code, budget = measure(q, R, p, wrench, K, *s.arrays, c, self._out, flags)
+        if code == ADVANCE_READABLE:
+            self.store()
+            return None
+        lag_check(
+            q,
+            J,
+            wrench,
+            budget,
+            s.ints,
+            s.vecs,
+            s.rings,
+            s.meta,
+            c,
+            self._arm_rows,
+            self._out,
+            qdot,
+        )
+        self._publish(K)
+        if flags[G_TRAIL]:
+            m.trail._trail.append(pin.SE3(R.copy(), p.copy()))
+        w_max = c[C_W_MAX]
+        return _FusedResult(
+            qdot,
+            self._out[0].copy(),
+            Status.PROBING,
+            wrench.copy(),
+            K,
+            alpha=m.alpha,
+            wrench_ratio=s.F[F_READING_NORM] / w_max,
+            wrench_bound=s.F[F_VALUE] / w_max,
         )
 
     def _warm_up(

@@ -81,6 +81,34 @@ def test_fused_tick_commands_what_the_readable_tick_does(path: Path) -> None:
     assert carried >= 0.9 * moving, f"the fused path carried {carried} of {moving} ticks"
 
 
+@pytest.mark.parametrize("estimator", ["rls", "probe"])
+def test_the_start_up_lag_check_runs_fused(estimator: str) -> None:
+    """The lag check's ticks run fused but its verdict's and its last (readable): the same q̇
+    and status as the readable tick, with either estimator (neither updates meanwhile)."""
+    problem = sm.load_problem(next(p for p in PROBLEMS if p.stem == "triangle_goal_b"))
+    if estimator == "probe":
+        problem = _probing(problem)
+    episode = _recording(next(p for p in PROBLEMS if p.stem == "triangle_goal_b"), "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    check = fast.lag_check
+    length = check._hold + check._move + check._settle + 2
+    fused_checks = 0
+    for k in range(length + 50):
+        checking = not check.done
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        fused_checks += checking and fast.fused.active
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+        assert a.wrench_bound == pytest.approx(b.wrench_bound, rel=1e-12), k
+    assert check.done and slow.lag_check.done
+    assert check._sums[0] == pytest.approx(slow.lag_check._sums[0], rel=1e-12)
+    assert fused_checks >= length - 4  # the first tick, the verdict's and the last are readable
+    assert fast.estimator.ready == slow.estimator.ready
+
+
 def _probing(problem: sm.ManipulationProblem) -> sm.ManipulationProblem:
     """The problem with the paper's probe estimator (a fixed K̂ after the probe)."""
     return problem.replace(controller=problem.controller.replace(estimator={"kind": "probe"}))
@@ -299,7 +327,8 @@ def test_a_spike_hands_the_tick_to_the_readable_path_and_back() -> None:
         assert a.status == b.status, k
         assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
         assert a.message == b.message, k
-    assert handed == [2000, 2600]
+    check = fast.lag_check  # (its verdict's tick and its last run readable too)
+    assert handed == [check._hold, check._hold + check._move + check._settle + 1, 2000, 2600]
     assert fast.fused.active  # and taken back over afterwards
 
 
