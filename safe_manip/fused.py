@@ -24,7 +24,8 @@ mirrored there, ``daqp.solve`` is called from Python between :func:`advance` and
 :func:`finish`).
 
 While the estimate warms up (excitation in place) the tick is :func:`measure` then
-:func:`warm_up`. An estimator wrapped by pass-through wrappers (the campaign's wrong estimates)
+:func:`warm_up`; during the start-up lag check, :func:`measure` (no estimator update) then
+:func:`lag_check` — but the check's verdict and its last tick, which run readable. An estimator wrapped by pass-through wrappers (the campaign's wrong estimates)
 runs :func:`measure` and :func:`plan` apart, so that the wrapper's K̂ is read before and after
 the update, where the readable tick reads it.
 
@@ -33,7 +34,7 @@ else: a tick that leaves the steady state (a bad or spiking measurement, a contr
 assumption, a bound that asks for the way out) is detected by :func:`measure` *before it
 changes anything*, the arrays are written back into the readable parts (:meth:`FusedTick.store`)
 and the readable tick runs; the fused path takes over again (:meth:`FusedTick.load`) once the
-controller is back in its steady state (the start-up lag check done, not retracing). Meanwhile
+controller is back in its steady state (not retracing, no assumption contradicted). Meanwhile
 the readable parts' public state — the energy, the bound, α̂, K̂, the estimator's counters and
 uncertainty — is kept current. ``tests/test_fused.py`` runs both paths over recorded runs of
 every shipped problem and checks that they command the same q̇ with the same status.
