@@ -212,9 +212,7 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
     # the stages of the fused ticks (a stage called on a few ticks only — the readable path's,
     # on the ticks handed over — is not one of them)
     medians = {
-        label: float(np.median(v)) / 1e3
-        for label, v in times.items()
-        if len(v) >= 0.5 * len(steps)
+        label: float(np.median(v)) / 1e3 for label, v in times.items() if len(v) >= 0.5 * len(steps)
     }
     total = float(np.median(steps)) / 1e3
     result = {label: {"median": m} for label, m in medians.items()}

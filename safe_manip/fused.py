@@ -25,9 +25,10 @@ mirrored there, ``daqp.solve`` is called from Python between :func:`advance` and
 
 While the estimate warms up (excitation in place) the tick is :func:`measure` then
 :func:`warm_up`; during the start-up lag check, :func:`measure` (no estimator update) then
-:func:`lag_check` — but the check's verdict and its last tick, which run readable. An estimator wrapped by pass-through wrappers (the campaign's wrong estimates)
-runs :func:`measure` and :func:`plan` apart, so that the wrapper's K̂ is read before and after
-the update, where the readable tick reads it.
+:func:`lag_check` — but the check's verdict and its last tick, which run readable. An
+estimator wrapped by pass-through wrappers (the campaign's wrong estimates) runs
+:func:`measure` and :func:`plan` apart, so that the wrapper's K̂ is read before and after the
+update, where the readable tick reads it.
 
 **One state, two paths.** The readable parts stay the reference, and the path for everything
 else: a tick that leaves the steady state (a bad or spiking measurement, a contradicted

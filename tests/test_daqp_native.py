@@ -97,3 +97,37 @@ def test_unsupported_version_is_not_mirrored(monkeypatch: pytest.MonkeyPatch) ->
     assert daqp_native._quadprog() is None
     monkeypatch.setattr(daqp_native.importlib.metadata, "version", lambda name: "0.11.3")
     assert daqp_native._quadprog() is not None
+
+
+def test_arrays_that_do_not_fit_are_not_handed_to_c() -> None:
+    """Buffers too small, shapes that disagree or a strided array: DAQP is not called (its C
+    code would read or write past them), the flag says so."""
+    rng = np.random.default_rng(3)
+    H, f, A = np.eye(3), rng.normal(size=3), rng.normal(size=(2, 3))
+    upper, lower = np.ones(5), -np.ones(5)
+    fits = daqp_native.NativeDaqp(3, 2)
+    small = daqp_native.NativeDaqp(3, 1)
+    cases = [
+        (H, f, A, upper, lower, small),  # λ and the senses one short
+        (H, f, A, upper[:4], lower[:4], fits),  # bounds for 4 of 5 rows
+        (H, f, np.asfortranarray(rng.normal(size=(3, 3)))[:2], upper, lower, fits),  # strided
+    ]
+    for H_, f_, A_, up, low, b in cases:
+        flag, _ = daqp_native.solve(
+            daqp_native.ADDRESS, H_, f_, A_, up, low, b.problem, b.result, b.x, b.lam, b.sense
+        )
+        assert flag == daqp_native.MISFIT
+    flag, _ = daqp_native.solve(
+        daqp_native.ADDRESS,
+        H,
+        f,
+        A,
+        upper,
+        lower,
+        fits.problem,
+        fits.result,
+        fits.x,
+        fits.lam,
+        fits.sense,
+    )
+    assert flag >= 1

@@ -103,7 +103,8 @@ def test_the_start_up_lag_check_runs_fused(estimator: str) -> None:
         assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
         np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
         assert a.wrench_bound == pytest.approx(b.wrench_bound, rel=1e-12), k
-    assert check.done and slow.lag_check.done
+    assert check.done
+    assert slow.lag_check.done
     assert check._sums[0] == pytest.approx(slow.lag_check._sums[0], rel=1e-12)
     assert fused_checks >= length - 4  # the first tick, the verdict's and the last are readable
     assert fast.estimator.ready == slow.estimator.ready

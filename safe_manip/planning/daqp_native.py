@@ -34,10 +34,12 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-__all__ = ["ADDRESS", "AVAILABLE", "LAYOUT_VERSIONS", "NativeDaqp", "call_c", "solve"]
+__all__ = ["ADDRESS", "AVAILABLE", "LAYOUT_VERSIONS", "MISFIT", "NativeDaqp", "call_c", "solve"]
 
 #: daqp releases (major.minor) whose C structs match the mirror below.
 LAYOUT_VERSIONS = ("0.10", "0.11")
+#: :func:`solve`'s exit flag when its arrays do not fit (DAQP's own flags are > −100).
+MISFIT = -100
 
 
 class _Problem(ctypes.Structure):
@@ -154,14 +156,36 @@ def solve(
 
     Args:
         address: :data:`ADDRESS`.
-        H (n, n), f (n,), A (k, n), upper, lower (n + k,): the QP as ``daqp.solve`` takes it
-            (the first n bounds are simple bounds on x); C-contiguous float64.
-        problem, result, x, lam, sense: a :class:`NativeDaqp`'s buffers (``sense`` zero).
+        H: the cost's Hessian (n, n).
+        f: its linear part (n,).
+        A: the rows (k, n).
+        upper: the bounds from above (n + k,): the first n simple bounds on x, then the rows'.
+        lower: the bounds from below (n + k,), likewise.
+        problem: a :class:`NativeDaqp`'s buffers, as are ``result``, ``x``, ``lam`` and
+            ``sense``. All arrays C-contiguous float64 (``sense`` int32).
 
     Returns:
-        (DAQP's exit flag — ≥ 1 solved —, its setup + solve time [s]).
+        (DAQP's exit flag — ≥ 1 solved —, its setup + solve time [s]); :data:`MISFIT` without
+        calling DAQP if the arrays do not fit each other or the buffers (C code would read or
+        write past them).
     """
     n, m = H.shape[0], upper.shape[0]
+    if not (
+        H.shape[1] == n
+        and f.shape[0] == n
+        and A.shape[1] == n
+        and lower.shape[0] == m
+        and m == n + A.shape[0]
+        and x.shape[0] >= n
+        and lam.shape[0] >= m
+        and sense.shape[0] >= m
+        and H.flags.c_contiguous
+        and f.flags.c_contiguous
+        and A.flags.c_contiguous
+        and upper.flags.c_contiguous
+        and lower.flags.c_contiguous
+    ):
+        return MISFIT, 0.0
     p = problem[0]
     p.n = n
     p.m = m
