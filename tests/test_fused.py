@@ -51,6 +51,27 @@ def _recording(path: Path, solver: str) -> sm.Episode:
     return _RECORDINGS[key]
 
 
+def _replay_wrapped(problem, episode, wrap) -> tuple[int, sm.SafeManipulator, sm.SafeManipulator]:
+    """Feed both controllers, each with ``wrap(its own estimator)``, the recording; check every
+    tick (status, q̇ to 1e-9, the K̂ shown); return (fused ticks, fused, readable)."""
+
+    def estimator() -> sm.StiffnessEstimator:
+        return wrap(sm.estimation.make_estimator(problem.controller))
+
+    fast = _controller(problem, "daqp", fused_tick=True, estimator=estimator())
+    slow = _controller(problem, "daqp", fused_tick=False, estimator=estimator())
+    assert fast.fused is not None
+    carried = 0
+    for k in range(len(episode)):
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        carried += fast.fused.active
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+    return carried, fast, slow
+
+
 def _replay(problem, episode, solver, tol, **kw) -> tuple[int, float]:
     """Feed both controllers the recording; return (fused ticks, max |Δq̇|)."""
     fast = _controller(problem, solver, fused_tick=True, **kw)
@@ -130,21 +151,8 @@ def test_a_wrapped_probe_estimate_keeps_the_fused_path() -> None:
     """The campaign's estimate faults wrap the probe estimator too."""
     problem = _probing(sm.load_problem(next(p for p in PROBLEMS if p.stem == "triangle_goal_b")))
     episode = sm.simulate(problem, solver="daqp", stop_at_goal=False)
-
-    def wrapped() -> sm.StiffnessEstimator:
-        inner = sm.estimation.make_estimator(problem.controller)
-        return ScaledStiffnessEstimator(inner, 0.1, 500)
-
-    fast = _controller(problem, "daqp", fused_tick=True, estimator=wrapped())
-    slow = _controller(problem, "daqp", fused_tick=False, estimator=wrapped())
-    carried = 0
-    for k in range(len(episode)):
-        a = fast.step(episode.q[k], episode.wrench[k])
-        b = slow.step(episode.q[k], episode.wrench[k])
-        carried += fast.fused.active
-        assert a.status == b.status, k
-        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
-        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+    wrap = lambda inner: ScaledStiffnessEstimator(inner, 0.1, 500)  # noqa: E731
+    carried, fast, slow = _replay_wrapped(problem, episode, wrap)
     assert carried > 1000
     assert fast.estimator.updates == slow.estimator.updates
 
@@ -204,21 +212,7 @@ def test_a_wrong_estimate_keeps_the_fused_path(wrap) -> None:
     path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
     problem = sm.load_problem(path)
     episode = _recording(path, "daqp")
-
-    def estimator() -> sm.StiffnessEstimator:
-        return wrap(sm.estimation.make_estimator(problem.controller))
-
-    fast = _controller(problem, "daqp", fused_tick=True, estimator=estimator())
-    slow = _controller(problem, "daqp", fused_tick=False, estimator=estimator())
-    assert fast.fused is not None
-    carried = 0
-    for k in range(len(episode)):
-        a = fast.step(episode.q[k], episode.wrench[k])
-        b = slow.step(episode.q[k], episode.wrench[k])
-        carried += fast.fused.active
-        assert a.status == b.status, k
-        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
-        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+    carried, fast, slow = _replay_wrapped(problem, episode, wrap)
     assert carried > 3000
     assert fast.estimator.updates == slow.estimator.updates
 
