@@ -117,12 +117,16 @@ I_REJECTED, I_TICKS, I_RLS_TICK, I_UPDATES, I_EXPLORE_UNTIL = range(5)
 I_FLUSH_UNTIL, I_GATED, I_CHANGES, I_HAS_READING = range(5, 9)
 # The start-up lag check's tick (−1 once it is done, or without one) and its two means' counts.
 I_LAG_TICK, I_LAG_COUNT_FIRST, I_LAG_COUNT_SECOND = range(9, 12)
-N_INTS = 12
+# The paper's probe, while it runs: its axis, direction (1 outward), tick in the leg, and the
+# ticks the outward leg took (the way back takes as many).
+I_PROBE_AXIS, I_PROBE_OUTWARD, I_PROBE_TICK, I_PROBE_OUT_TICKS = range(12, 16)
+N_INTS = 16
 # 6-vectors.
 V_LAST_WRENCH, V_LAST_READING, V_LEAD, V_POSE_NOW, V_POSE_FILTERED = range(5)
 V_ENERGY_WRENCH, V_SCALE, V_DISPLACEMENT, V_OMEGA = range(5, 9)
 V_LAG_FIRST, V_LAG_SECOND, V_LAG_VELOCITY = range(9, 12)  # the lag check's sums, its step
-N_VECS = 12
+V_PROBE_MOTION, V_PROBE_WRENCH = range(12, 14)  # the filtered motion and wrench a leg starts at
+N_VECS = 14
 # 6 × 6 matrices: the RLS covariance, Θ, K̂.
 M_P, M_THETA, M_K = range(3)
 # Poses as [R (row-major, 9); p (3)]: the last pose each part saw, the references, the goal.
@@ -134,10 +138,16 @@ N_POSES = 7
 R_BOUND_POSES, R_PENDING, R_READINGS, R_MEAN_PATH, R_SAMPLES = range(5)
 R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R_RLS_WRENCH = range(5, 11)
 R_RLS_READINGS, R_RLS_HISTORY = range(11, 13)
-N_RINGS = 13
+R_PROBE_LEGS = 13  # the probe's closed legs: [δξ; δw] (12,) each
+N_RINGS = 14
 # Moving averages' sums, by ring (rows of ``sums``).
 S_LAG_SENSOR, S_LAG_POSE, S_LAG_WRENCH, S_RLS_SENSOR, S_RLS_POSE, S_RLS_WRENCH = range(6)
 _MA_RINGS = (R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R_RLS_WRENCH)
+# The probe estimator has no RLS: its reference pose and its filters (the same three moving
+# averages, ``_Filters``) take the RLS's slots.
+P_PROBE_REF = P_RLS_REF
+R_PROBE_SENSOR, R_PROBE_POSE, R_PROBE_WRENCH = R_RLS_SENSOR, R_RLS_POSE, R_RLS_WRENCH
+S_PROBE_SENSOR, S_PROBE_POSE, S_PROBE_WRENCH = S_RLS_SENSOR, S_RLS_POSE, S_RLS_WRENCH
 
 # Constants (float64 ``params``).
 (
@@ -189,8 +199,11 @@ _MA_RINGS = (R_LAG_SENSOR, R_LAG_POSE, R_LAG_WRENCH, R_RLS_SENSOR, R_RLS_POSE, R
     C_LAG_SECOND_LOW,
     C_LAG_SECOND_HIGH,
     C_LAG_HOLD,
-) = range(48)
-N_PARAMS = 48
+    C_PROBE_LEG,
+    C_PROBE_SPEED,
+    C_PROBE_TURN,
+) = range(51)
+N_PARAMS = 51
 
 # What advance() found.
 ADVANCE_OK, ADVANCE_READABLE, ADVANCE_GOAL = 0, 1, 2
@@ -1069,11 +1082,17 @@ def warm_up(
         moved = _motion_norm(achieved, length) * c[C_DT]
         _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
     out[0] = achieved
+    return _task_error(R, p, poses, F[F_ALPHA])
+
+
+@njit(cache=True)
+def _task_error(R: np.ndarray, p: np.ndarray, poses: np.ndarray, alpha: float) -> float:
+    """SafeManipulator.task_error: ‖W ζ_d‖ [m], the α-weighted pose error to the goal."""
     R_g, p_g = _pose(poses, P_GOAL)
     error = _small_motion(R_g, p_g, np.ascontiguousarray(R), p)
     task = 0.0
     for i in range(6):
-        weight = 1.0 if i < 3 else F[F_ALPHA]
+        weight = 1.0 if i < 3 else alpha
         task += (weight * error[i]) ** 2
     return math.sqrt(task)
 
@@ -1120,6 +1139,77 @@ def lag_check(
         moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
         _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
     out[0] = achieved
+
+
+@njit(cache=True)
+def probe(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    reading: np.ndarray,
+    budget: float,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    qdot: np.ndarray,
+) -> float:
+    """After :func:`measure`, a tick of the paper's probe (ProbeEstimator.probe_twist, then
+    SafeManipulator._move) — not its first, nor its last, which fits K̂ and runs readable: the
+    pose and the reading through the estimator's filters, a leg closed when it has run its
+    course (or, outward, when the reading nears the limit), the probe's twist along this axis
+    scaled into the budget and commanded. Writes q̇ and ``out[0]`` (the achieved twist); returns
+    the task error with the last α̂."""
+    R = np.ascontiguousarray(R)  # Pinocchio's is column-major
+    R_r, p_r = _pose(poses, P_PROBE_REF)
+    now = _small_motion(R, p, R_r, p_r)
+    sensed = _average(rings[R_PROBE_SENSOR], meta, R_PROBE_SENSOR, sums[S_PROBE_SENSOR], now)
+    motion = _average(rings[R_PROBE_POSE], meta, R_PROBE_POSE, sums[S_PROBE_POSE], sensed)
+    near_limit = _wrench_norm(reading, c[C_LENGTH]) > 0.9 * c[C_W_LIM]
+    wrench = _average(rings[R_PROBE_WRENCH], meta, R_PROBE_WRENCH, sums[S_PROBE_WRENCH], reading)
+    k = ints[I_PROBE_TICK]
+    outward = ints[I_PROBE_OUTWARD] == 1
+    closes = (outward and (k >= c[C_PROBE_LEG] or (near_limit and k > 0))) or (
+        not outward and k >= ints[I_PROBE_OUT_TICKS]
+    )
+    if closes:
+        leg = np.empty(12)
+        leg[:6] = _increment(motion, vecs[V_PROBE_MOTION])
+        leg[6:] = wrench - vecs[V_PROBE_WRENCH]
+        _push(rings[R_PROBE_LEGS], meta, R_PROBE_LEGS, leg)
+        vecs[V_PROBE_MOTION] = motion
+        vecs[V_PROBE_WRENCH] = wrench
+        if outward:
+            ints[I_PROBE_OUT_TICKS] = k
+            ints[I_PROBE_OUTWARD] = 0
+        else:  # back at the start: the next axis (the sixth's return is the readable tick's)
+            ints[I_PROBE_OUTWARD] = 1
+            ints[I_PROBE_AXIS] += 1
+        k = 0
+    ints[I_PROBE_TICK] = k + 1
+    axis = ints[I_PROBE_AXIS]
+    twist = np.zeros(6)
+    speed = c[C_PROBE_SPEED] if axis < 3 else c[C_PROBE_TURN]
+    twist[axis] = speed if ints[I_PROBE_OUTWARD] == 1 else -speed
+    twist = twist * _budget_scale(twist, budget, c)
+    row_scale = arm[3, :6]
+    J_s = np.empty_like(J)
+    for i in range(6):
+        J_s[i] = row_scale[i] * J[i]
+    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
+    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
+    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
+        moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
+        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+    out[0] = achieved
+    return _task_error(R, p, poses, F[F_ALPHA])
 
 
 @njit(cache=True)
@@ -1396,6 +1486,7 @@ class FusedState:
             R_RLS_WRENCH: (c.estimator.filter_window, 6),
             R_RLS_READINGS: (lag + 1, 6),
             R_RLS_HISTORY: (lag + 1, 12),
+            R_PROBE_LEGS: (12, 12),  # two legs (out and back) along each of the six axes
         }
         self.F = np.zeros(N_FLOATS)
         self.ints = np.zeros(N_INTS, dtype=np.int64)
@@ -1406,6 +1497,7 @@ class FusedState:
         self.meta = np.zeros((N_RINGS, 2), dtype=np.int64)
         self.sums = np.zeros((len(_MA_RINGS), 6))
         self.rls_loaded = False  #: whether the arrays hold an RLS estimator's state
+        self.probe_loaded = False  #: whether they hold a running probe's (ProbeEstimator)
 
     @property
     def arrays(
@@ -1462,6 +1554,13 @@ class FusedState:
         self.rls_loaded = isinstance(est, RecursiveLeastSquares) and est._reference is not None
         if self.rls_loaded:
             self._load_rls(est)
+        # A probe runs in the arrays from its second tick (its first sets its reference and
+        # the start of its first leg) until its last (readable: it fits K̂).
+        self.probe_loaded = (
+            isinstance(est, ProbeEstimator) and not est.ready and est._start is not None
+        )
+        if self.probe_loaded:
+            self._load_probe(est)
         check = manip.lag_check
         ints[I_LAG_TICK] = -1
         if check is not None and not check.done:
@@ -1519,6 +1618,23 @@ class FusedState:
         history = [np.concatenate([pose, wrench]) for pose, wrench in est._history]
         _fill_ring(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, history)
 
+    def _load_probe(self, est: ProbeEstimator) -> None:
+        ints, vecs, poses, rings, meta = self.ints, self.vecs, self.poses, self.rings, self.meta
+        assert est._start is not None
+        assert est._reference is not None
+        ints[I_PROBE_AXIS] = est._axis
+        ints[I_PROBE_OUTWARD] = est._outward
+        ints[I_PROBE_TICK] = est._tick
+        ints[I_PROBE_OUT_TICKS] = est._out_ticks
+        vecs[V_PROBE_MOTION], vecs[V_PROBE_WRENCH] = est._start
+        poses[P_PROBE_REF] = _pose_row(est._reference)
+        probe_rings = zip(_MA_RINGS[3:], _filter_averages(est._filters), strict=True)
+        for s, (r, average) in enumerate(probe_rings, start=3):
+            _fill_ring(rings[r], meta, r, average._samples)
+            self.sums[s] = average._sum
+        legs = [np.concatenate(leg) for leg in zip(est._motions, est._changes, strict=True)]
+        _fill_ring(rings[R_PROBE_LEGS], meta, R_PROBE_LEGS, legs)
+
     def store(self, manip: SafeManipulator) -> None:
         """Copy the arrays back into the readable parts."""
         F, ints, vecs, _, poses, rings, meta, _ = self.arrays
@@ -1540,6 +1656,8 @@ class FusedState:
         lag._lead = vecs[V_LEAD].copy()
         if self.rls_loaded:
             self._store_rls(est)
+        if self.probe_loaded:
+            self._store_probe(est)
         check = manip.lag_check
         if check is not None and ints[I_LAG_TICK] >= 0:
             check._tick = int(ints[I_LAG_TICK])
@@ -1599,6 +1717,22 @@ class FusedState:
         est._history.extend(
             (row[:6], row[6:]) for row in _ring_rows(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY)
         )
+
+    def _store_probe(self, est: ProbeEstimator) -> None:
+        ints, vecs, rings, meta = self.ints, self.vecs, self.rings, self.meta
+        est._axis = int(ints[I_PROBE_AXIS])
+        est._outward = bool(ints[I_PROBE_OUTWARD])
+        est._tick = int(ints[I_PROBE_TICK])
+        est._out_ticks = int(ints[I_PROBE_OUT_TICKS])
+        est._start = (vecs[V_PROBE_MOTION].copy(), vecs[V_PROBE_WRENCH].copy())
+        probe_rings = zip(_MA_RINGS[3:], _filter_averages(est._filters), strict=True)
+        for s, (r, average) in enumerate(probe_rings, start=3):
+            average._samples.clear()
+            average._samples.extend(_ring_rows(rings[r], meta, r))
+            average._sum = self.sums[s].copy()
+        legs = _ring_rows(rings[R_PROBE_LEGS], meta, R_PROBE_LEGS)
+        est._motions = [leg[:6] for leg in legs]
+        est._changes = [leg[6:] for leg in legs]
 
 
 def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
@@ -1667,8 +1801,11 @@ def _constants(manip: SafeManipulator, daqp: bool) -> np.ndarray:
                 C_WARM_DELAY: est.warmup.delay,
             }
         )
-    # else a ready ProbeEstimator: K̂ fixed, no update (C_ESTIMATE 0), no excitation, no
-    # warm-up (the zero counters make plan() see it ready, settled and not exploring)
+    else:  # the probe's legs; once it is done, K̂ fixed: no update (C_ESTIMATE 0), no
+        # excitation, no warm-up (the zero counters make plan() see it ready, settled, not
+        # exploring)
+        values[C_PROBE_LEG] = est._leg_ticks
+        values[C_PROBE_SPEED], values[C_PROBE_TURN] = est._speeds[0], est._speeds[3]
     params = np.zeros(N_PARAMS)
     for slot, value in values.items():
         params[slot] = float(value)
@@ -1750,7 +1887,8 @@ class FusedTick:
         est = self._inner
         check = m.lag_check
         checking = check is not None and not check.done and not check.failed
-        ready = est._reference is not None if self._rls else est.ready
+        # RLS from its first update on; the probe from its second tick on (see FusedState.load)
+        ready = est._reference is not None if self._rls else est.ready or est._start is not None
         return bool(
             (
                 (checking and not self._lag_verdict_or_end(check._tick))  # type: ignore[union-attr]
@@ -1771,6 +1909,15 @@ class FusedTick:
         c = self.constants
         return bool(k == c[C_LAG_HOLD] or k > c[C_LAG_HOLD] + c[C_LAG_MOVE] + c[C_LAG_SETTLE])
 
+    def _probe_ends(self) -> bool:
+        """Whether this tick closes the probe's last leg (the way back along the sixth axis)."""
+        ints = self.state.ints
+        return bool(
+            ints[I_PROBE_AXIS] == 5
+            and ints[I_PROBE_OUTWARD] == 0
+            and ints[I_PROBE_TICK] >= ints[I_PROBE_OUT_TICKS]
+        )
+
     def load(self) -> None:
         """Take the state over from the readable parts."""
         self.state.load(self.manip)
@@ -1787,6 +1934,8 @@ class FusedTick:
         m.energy.energy = float(F[F_ENERGY])
         m.bound.value = float(F[F_VALUE])
         m.alpha = float(F[F_ALPHA])
+        if self.state.probe_loaded:  # its progress
+            est._axis = int(ints[I_PROBE_AXIS])
         if not self.state.rls_loaded:  # a probe's K̂ is fixed; no RLS state before its first update
             return
         est._K = K
@@ -1830,6 +1979,9 @@ class FusedTick:
         if lag_tick >= 0 and self._lag_verdict_or_end(lag_tick):
             self.store()  # the lag check's verdict, or its end: the readable tick
             return None
+        if s.probe_loaded and self._probe_ends():
+            self.store()  # the probe's last tick fits K̂: the readable tick
+            return None
         J = pin.computeFrameJacobian(
             self._model, self._data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
@@ -1839,6 +1991,8 @@ class FusedTick:
         qdot = np.zeros(n)
         if lag_tick >= 0:
             return self._lag_check(q, R, p, J, wrench, qdot)
+        if s.probe_loaded:
+            return self._probe(q, R, p, J, wrench, qdot)
         warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
         if warm and not self._layers and self._native is not None:  # one compiled call
             code, done, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds = (
@@ -2108,6 +2262,61 @@ class FusedTick:
             wrench_bound=s.F[F_VALUE] / w_max,
         )
 
+    def _probe(
+        self,
+        q: np.ndarray,
+        R: np.ndarray,
+        p: np.ndarray,
+        J: np.ndarray,
+        wrench: np.ndarray,
+        qdot: np.ndarray,
+    ) -> StepResult | None:
+        """A tick of the paper's probe: :func:`measure` (no estimator update), then
+        :func:`probe`; the probing status. K̂ is read before and after the probe's step, as the
+        readable tick reads it (through the wrappers, if any)."""
+        m, s, c, flags = self.manip, self.state, self.constants, self._flags
+        K = np.array(m.estimator.stiffness, dtype=float) if self._layers else s.mats[M_K].copy()
+        code, budget = measure(q, R, p, wrench, K, *s.arrays, c, self._out, flags)
+        if code == ADVANCE_READABLE:
+            self.store()
+            return None
+        task_error = probe(
+            q,
+            R,
+            p,
+            J,
+            wrench,
+            budget,
+            s.F,
+            s.ints,
+            s.vecs,
+            s.poses,
+            s.rings,
+            s.meta,
+            s.sums,
+            c,
+            self._arm_rows,
+            self._out,
+            qdot,
+        )
+        self._publish(K)
+        if self._layers:
+            K = np.array(m.estimator.stiffness, dtype=float)
+        if flags[G_TRAIL]:
+            m.trail._trail.append(pin.SE3(R.copy(), p.copy()))
+        w_max = c[C_W_MAX]
+        return _FusedResult(
+            qdot,
+            self._out[0].copy(),
+            Status.PROBING,
+            wrench.copy(),
+            K,
+            alpha=m.alpha,
+            wrench_ratio=s.F[F_READING_NORM] / w_max,
+            wrench_bound=s.F[F_VALUE] / w_max,
+            task_error=task_error,
+        )
+
     def _warm_up(
         self,
         q: np.ndarray,
@@ -2252,5 +2461,9 @@ def _lag_averages(lag: Any) -> tuple[Any, Any, Any]:
 
 
 def _rls_averages(est: RecursiveLeastSquares) -> tuple[Any, Any, Any]:
-    f = est._filters
+    return _filter_averages(est._filters)
+
+
+def _filter_averages(f: Any) -> tuple[Any, Any, Any]:
+    """An estimator's ``_Filters``: its moving averages (sensor, pose, wrench)."""
     return f._sensor, f._pose, f._wrench

@@ -138,13 +138,44 @@ def _probing(problem: sm.ManipulationProblem) -> sm.ManipulationProblem:
 
 @pytest.mark.parametrize("name", ["triangle_goal_b", "regions", "flexible_hinge"])
 def test_fused_tick_with_the_probe_estimator(name: str) -> None:
-    """Once the probe is done (K̂ fixed, nothing to update), the fused tick runs the probe
-    estimator's controller, commanding what the readable tick does."""
+    """The probe (its legs out and back along each axis) and, once it is done (K̂ fixed,
+    nothing to update), the controller run fused, commanding what the readable tick does."""
     problem = _probing(sm.load_problem(next(p for p in PROBLEMS if p.stem == name)))
     episode = sm.simulate(problem, solver="daqp", stop_at_goal=False)
     carried, _ = _replay(problem, episode, "daqp", 1e-9)
-    after_probe = int(np.sum(episode.status != "probing"))
-    assert carried >= 0.9 * after_probe, f"the fused path carried {carried} of {after_probe}"
+    probing = int(np.sum(episode.status == "probing"))
+    assert probing > 2000  # the lag check and the twelve legs
+    assert carried >= 0.9 * len(episode), f"the fused path carried {carried} of {len(episode)}"
+
+
+def test_the_probe_survives_store_and_load() -> None:
+    """The probe's state handed back and forth every 7 ticks: the same legs, the same K̂."""
+    problem = _probing(sm.load_problem(next(p for p in PROBLEMS if p.stem == "regions")))
+    episode = sm.simulate(problem, solver="daqp", stop_at_goal=False)
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    probing = 0
+    for k in range(len(episode)):
+        if fast.fused.active and k % 7 == 0:
+            fast.fused.store()
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        probing += fast.fused.active and a.status is sm.Status.PROBING
+        assert a.status == b.status, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        assert fast.estimator.progress == slow.estimator.progress, k
+        if b.status is not sm.Status.PROBING:
+            break
+    assert probing > 2000
+    assert fast.estimator.ready
+    assert slow.estimator.ready
+    np.testing.assert_allclose(
+        np.array(fast.estimator._motions), slow.estimator._motions, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        np.array(fast.estimator._changes), slow.estimator._changes, atol=1e-9
+    )
+    np.testing.assert_allclose(fast.estimator.stiffness, slow.estimator.stiffness, rtol=1e-9)
 
 
 def test_a_wrapped_probe_estimate_keeps_the_fused_path() -> None:
