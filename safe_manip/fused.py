@@ -111,7 +111,8 @@ Rings = tuple[np.ndarray, ...]
 F_VALUE, F_FRESH, F_UNSEEN, F_PATH, F_ENERGY, F_ALPHA = range(6)
 F_RESIDUAL, F_RES_POWER, F_SIG_POWER, F_NOISE_POWER, F_EXC_LEVEL = range(6, 11)
 F_READING_NORM = 11  # ‖Γ r‖ of this tick's reading [N] (an output)
-N_FLOATS = 12
+F_BOUND_SEEN = 12  # the bound before an assumption's failure distrusts it [N] (an output)
+N_FLOATS = 13
 # Counters (int64).
 I_REJECTED, I_TICKS, I_RLS_TICK, I_UPDATES, I_EXPLORE_UNTIL = range(5)
 I_FLUSH_UNTIL, I_GATED, I_CHANGES, I_HAS_READING = range(5, 9)
@@ -120,7 +121,8 @@ I_LAG_TICK, I_LAG_COUNT_FIRST, I_LAG_COUNT_SECOND = range(9, 12)
 # The paper's probe, while it runs: its axis, direction (1 outward), tick in the leg, and the
 # ticks the outward leg took (the way back takes as many).
 I_PROBE_AXIS, I_PROBE_OUTWARD, I_PROBE_TICK, I_PROBE_OUT_TICKS = range(12, 16)
-N_INTS = 16
+I_FAILED = 16  # 1 once an assumption was contradicted: the controller holds still for good
+N_INTS = 17
 # 6-vectors.
 V_LAST_WRENCH, V_LAST_READING, V_LEAD, V_POSE_NOW, V_POSE_FILTERED = range(5)
 V_ENERGY_WRENCH, V_SCALE, V_DISPLACEMENT, V_OMEGA = range(5, 9)
@@ -657,7 +659,10 @@ def measure(
 
     The measurement checks, the spike guard, the wrench bound and the assumption monitor, the
     energy, the lag compensation (with ``K_lag``, the K̂ the controller saw before this tick's
-    update), the guard's motion budget and the trail, then the RLS update.
+    update), the guard's motion budget and the trail, then the RLS update. Once an assumption
+    has failed (``I_FAILED``: the controller holds for good) only the bound — distrusted: the
+    fresh one —, the monitor's path, the energy and the lag compensation move on, and a bound
+    above the planning limit (the way out) is the readable path's.
 
     Args:
         q, R, p: joint angles (n,), the tool's rotation (3, 3) and position (3,) at q.
@@ -682,6 +687,7 @@ def measure(
             return ADVANCE_READABLE, 0.0
     if _spike(wrench, F, ints, vecs, c):
         return ADVANCE_READABLE, 0.0
+    failed = ints[I_FAILED] == 1
     stale = ints[I_HAS_READING] == 1
     for i in range(6):
         if wrench[i] != vecs[V_LAST_READING, i]:
@@ -706,8 +712,13 @@ def measure(
         age = c[C_DELAY] + 0.5 * (c[C_WINDOW] - 1.0)
         fresh = reading_norm + c[C_NOISE] + kbar * (unseen + c[C_ENV_SPEED] * age * c[C_DT])
     value = min(fresh, propagated)
+    seen = value
+    if failed:
+        value = fresh  # WrenchBound.distrust
+        if value > c[C_W_LIM]:  # the way out (retrace): the readable path
+            return ADVANCE_READABLE, 0.0
     path = F[F_PATH] + _motion_norm(motion_m, length)
-    if not stale and _monitor_fails(wrench, path, rings, meta, c):
+    if not stale and not failed and _monitor_fails(wrench, path, rings, meta, c):
         return ADVANCE_READABLE, 0.0
     pending = 0.0
     if c[C_LATENCY] > 0.0:
@@ -715,11 +726,12 @@ def measure(
             pending += _at(rings[R_PENDING], meta, R_PENDING, i)[0]
     horizon = c[C_ENV_SPEED] * (c[C_LATENCY] + 1.0) * c[C_DT]
     budget = (c[C_W_MAX] - value - kbar * (pending + horizon)) / kbar
-    if budget < 0.0:  # the way out (retrace): the readable path
+    if budget < 0.0 and not failed:  # the way out (retrace): the readable path
         return ADVANCE_READABLE, 0.0
 
     # --- Commit: the spike guard, the bound, the monitor, the energy, the lag compensation.
     F[F_READING_NORM] = reading_norm
+    F[F_BOUND_SEEN] = seen
     ints[I_REJECTED] = 0
     vecs[V_LAST_WRENCH] = wrench
     _push(rings[R_BOUND_POSES], meta, R_BOUND_POSES, np.concatenate((R.ravel(), p)))
@@ -730,7 +742,7 @@ def measure(
     F[F_PATH] = path
     _set_pose(poses, P_MONITOR, R, p)
     _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([path]))
-    if not stale:
+    if not stale and not failed:
         window = int(c[C_WINDOW])
         mean = 0.0
         for j in range(window):
@@ -758,7 +770,7 @@ def measure(
     for i in range(6):
         twist_limit[i] = per_axis if i < 3 else per_axis / length
     flags[G_TRAIL] = 0
-    if value <= c[C_W_LIM]:
+    if value <= c[C_W_LIM] and not failed:
         R_t, p_t = _pose(poses, P_TRAIL)
         if _motion_norm(_small_motion(R, p, R_t, p_t), length) >= c[C_TRAIL_SPACING]:
             _set_pose(poses, P_TRAIL, R, p)
@@ -766,7 +778,7 @@ def measure(
 
     flags[G_STALE] = 1 if stale else 0
     out[0] = w_plan
-    if c[C_ESTIMATE] > 0.0 and ints[I_LAG_TICK] < 0:  # (the lag check updates no estimate)
+    if c[C_ESTIMATE] > 0.0 and ints[I_LAG_TICK] < 0 and not failed:  # (nor does the lag check)
         _estimate(R, p, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c)
     return ADVANCE_OK, budget
 
@@ -1436,20 +1448,22 @@ def _unwrap(estimator: Any) -> tuple[list[Any], Any]:
     return layers, estimator
 
 
-def _ring_rows(ring: np.ndarray, meta: np.ndarray, r: int) -> list[np.ndarray]:
-    """Ring r's entries, oldest first (copies)."""
+def _ring_rows(ring: np.ndarray, meta: np.ndarray, r: int) -> np.ndarray:
+    """Ring r's entries, oldest first: a (count, width) copy (its rows are the entries)."""
     head, count = meta[r]
-    return [ring[(head + i) % len(ring)].copy() for i in range(count)]
+    return ring[(head + np.arange(count)) % len(ring)]
 
 
 def _fill_ring(ring: np.ndarray, meta: np.ndarray, r: int, rows: Any) -> None:
-    rows = [np.asarray(row, dtype=float).reshape(-1) for row in rows]
-    if len(rows) > len(ring):
+    """Ring r ← ``rows`` (equal-sized arrays, or numbers), oldest first, in one copy: a
+    hand-over between the two paths copies every ring, some of them 200 entries long."""
+    n = len(rows)
+    if n > len(ring):
         raise ValueError("more entries than the ring holds")  # pragma: no cover - a bug
     ring[:] = 0.0
-    for i, row in enumerate(rows):
-        ring[i] = row
-    meta[r] = (0, len(rows))
+    if n:
+        ring[:n] = np.array(list(rows), dtype=float).reshape(n, -1)
+    meta[r] = (0, n)
 
 
 def _pose_row(pose: pin.SE3) -> np.ndarray:
@@ -1563,7 +1577,8 @@ class FusedState:
             self._load_probe(est)
         check = manip.lag_check
         ints[I_LAG_TICK] = -1
-        if check is not None and not check.done:
+        ints[I_FAILED] = monitor.failed is not None  # (a failed lag check is over too)
+        if check is not None and not check.done and not ints[I_FAILED]:
             ints[I_LAG_TICK] = check._tick
             ints[I_LAG_COUNT_FIRST], ints[I_LAG_COUNT_SECOND] = check._counts
             vecs[V_LAG_FIRST], vecs[V_LAG_SECOND] = check._sums
@@ -1573,12 +1588,18 @@ class FusedState:
         assert last is not None
         poses[P_TRAIL] = _pose_row(last)
         poses[P_GOAL] = _pose_row(manip.goal)
-        pairs = zip(bound._rotations, bound._translations, strict=True)
-        _fill_ring(rings[R_BOUND_POSES], meta, R_BOUND_POSES, [np.concatenate(p) for p in pairs])
-        _fill_ring(rings[R_PENDING], meta, R_PENDING, [[v] for v in bound._pending])
+        n = len(bound._rotations)
+        pose_rows = np.hstack(
+            (
+                np.reshape(list(bound._rotations), (n, 9)),
+                np.reshape(list(bound._translations), (len(bound._translations), 3)),
+            )
+        )
+        _fill_ring(rings[R_BOUND_POSES], meta, R_BOUND_POSES, pose_rows)
+        _fill_ring(rings[R_PENDING], meta, R_PENDING, bound._pending)
         _fill_ring(rings[R_READINGS], meta, R_READINGS, monitor._readings)
-        _fill_ring(rings[R_MEAN_PATH], meta, R_MEAN_PATH, [[v] for v in monitor._mean_path])
-        _fill_ring(rings[R_SAMPLES], meta, R_SAMPLES, [[v] for v in monitor._samples])
+        _fill_ring(rings[R_MEAN_PATH], meta, R_MEAN_PATH, monitor._mean_path)
+        _fill_ring(rings[R_SAMPLES], meta, R_SAMPLES, monitor._samples)
         for s, (r, average) in enumerate(zip(_MA_RINGS[:3], _lag_averages(lag), strict=True)):
             _fill_ring(rings[r], meta, r, average._samples)
             self.sums[s] = average._sum
@@ -1615,7 +1636,7 @@ class FusedState:
             _fill_ring(rings[r], meta, r, average._samples)
             self.sums[s] = average._sum
         _fill_ring(rings[R_RLS_READINGS], meta, R_RLS_READINGS, est._readings)
-        history = [np.concatenate([pose, wrench]) for pose, wrench in est._history]
+        history = np.reshape(list(est._history), (len(est._history), 12))  # (pose, wrench) pairs
         _fill_ring(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, history)
 
     def _load_probe(self, est: ProbeEstimator) -> None:
@@ -1669,19 +1690,17 @@ class FusedState:
         energy._last = (_se3(poses[P_ENERGY]), vecs[V_ENERGY_WRENCH].copy())
         rows = _ring_rows(rings[R_BOUND_POSES], meta, R_BOUND_POSES)
         bound._rotations.clear()
-        bound._rotations.extend(row[:9] for row in rows)
+        bound._rotations.extend(rows[:, :9])
         bound._translations.clear()
-        bound._translations.extend(row[9:] for row in rows)
+        bound._translations.extend(rows[:, 9:])
         bound._pending.clear()
-        bound._pending.extend(float(v[0]) for v in _ring_rows(rings[R_PENDING], meta, R_PENDING))
+        bound._pending.extend(_ring_rows(rings[R_PENDING], meta, R_PENDING)[:, 0].tolist())
         monitor._readings.clear()
         monitor._readings.extend(_ring_rows(rings[R_READINGS], meta, R_READINGS))
         monitor._mean_path.clear()
-        monitor._mean_path.extend(
-            float(v[0]) for v in _ring_rows(rings[R_MEAN_PATH], meta, R_MEAN_PATH)
-        )
+        monitor._mean_path.extend(_ring_rows(rings[R_MEAN_PATH], meta, R_MEAN_PATH)[:, 0].tolist())
         monitor._samples.clear()
-        monitor._samples.extend(float(v[0]) for v in _ring_rows(rings[R_SAMPLES], meta, R_SAMPLES))
+        monitor._samples.extend(_ring_rows(rings[R_SAMPLES], meta, R_SAMPLES)[:, 0].tolist())
         for s, (r, average) in enumerate(zip(_MA_RINGS[:3], _lag_averages(lag), strict=True)):
             average._samples.clear()
             average._samples.extend(_ring_rows(rings[r], meta, r))
@@ -1714,9 +1733,8 @@ class FusedState:
         est._readings.clear()
         est._readings.extend(_ring_rows(rings[R_RLS_READINGS], meta, R_RLS_READINGS))
         est._history.clear()
-        est._history.extend(
-            (row[:6], row[6:]) for row in _ring_rows(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY)
-        )
+        history = _ring_rows(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY)
+        est._history.extend(zip(history[:, :6], history[:, 6:], strict=True))
 
     def _store_probe(self, est: ProbeEstimator) -> None:
         ints, vecs, rings, meta = self.ints, self.vecs, self.rings, self.meta
@@ -1889,13 +1907,14 @@ class FusedTick:
         checking = check is not None and not check.done and not check.failed
         # RLS from its first update on; the probe from its second tick on (see FusedState.load)
         ready = est._reference is not None if self._rls else est.ready or est._start is not None
+        failed = m.monitor.failed is not None  # holding still for good (the estimator waits)
         return bool(
             (
                 (checking and not self._lag_verdict_or_end(check._tick))  # type: ignore[union-attr]
                 or ((check is None or (check.done and not check.failed)) and ready)
+                or failed
             )
             and not m._retracing
-            and m.monitor.failed is None
             and m._last_wrench is not None
             and m.bound._last_pose is not None
             and m.monitor._last_pose is not None
@@ -1989,6 +2008,8 @@ class FusedTick:
         R, p = placement.rotation, placement.translation
         out, flags, c = self._out, self._flags, self.constants
         qdot = np.zeros(n)
+        if s.ints[I_FAILED]:
+            return self._hold_failed(q, R, p, wrench)
         if lag_tick >= 0:
             return self._lag_check(q, R, p, J, wrench, qdot)
         if s.probe_loaded:
@@ -2260,6 +2281,32 @@ class FusedTick:
             alpha=m.alpha,
             wrench_ratio=s.F[F_READING_NORM] / w_max,
             wrench_bound=s.F[F_VALUE] / w_max,
+        )
+
+    def _hold_failed(
+        self, q: np.ndarray, R: np.ndarray, p: np.ndarray, wrench: np.ndarray
+    ) -> StepResult | None:
+        """A tick after an assumption failed: :func:`measure` (the bound distrusted, no
+        estimator update), then hold still with the monitor's message."""
+        m, s, c = self.manip, self.state, self.constants
+        K = np.array(m.estimator.stiffness, dtype=float) if self._layers else s.mats[M_K].copy()
+        code, _ = measure(q, R, p, wrench, K, *s.arrays, c, self._out, self._flags)
+        if code == ADVANCE_READABLE:
+            self.store()
+            return None
+        self._publish(K)
+        self._commit_still()
+        w_max = c[C_W_MAX]
+        return _FusedResult(
+            np.zeros(self._n),
+            np.zeros(6),
+            Status.ASSUMPTION_FAILED,
+            np.zeros(6),
+            K,
+            alpha=m.alpha,
+            wrench_ratio=s.F[F_READING_NORM] / w_max,
+            wrench_bound=s.F[F_BOUND_SEEN] / w_max,
+            message=m.monitor.message,
         )
 
     def _probe(

@@ -358,6 +358,49 @@ def test_a_spike_hands_the_tick_to_the_readable_path_and_back() -> None:
     assert fast.fused.active  # and taken back over afterwards
 
 
+@pytest.mark.parametrize(
+    ("estimator", "assumption"), [("rls", "sensor_lag"), ("probe", "wrench_change")]
+)
+def test_holding_after_a_failed_assumption_runs_fused(estimator: str, assumption: str) -> None:
+    """A contradicted assumption stops the controller for good: readings through a 100-sample
+    filter the problem does not declare (the lag check fails), or a declared stiffness bound
+    of 300 N/m against the triangle's ~600 (the monitor fails). The hold runs fused (the bound
+    distrusted, as the readable tick does) but for the ticks whose fresh bound asks for the
+    way out: the same q̇, status, message and bound on every tick."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    if estimator == "probe":
+        problem = _probing(problem)
+    episode = _recording(path, "daqp")
+    wrench = episode.wrench
+    if assumption == "sensor_lag":
+        wrench = np.array([wrench[max(0, k - 99) : k + 1].mean(axis=0) for k in range(len(wrench))])
+    else:
+        controller = problem.controller.replace(safety={"stiffness_bound": 300.0})
+        problem = problem.replace(controller=controller)
+    fast = _controller(problem, "daqp", fused_tick=True)
+    slow = _controller(problem, "daqp", fused_tick=False)
+    w_lim = (1.0 - problem.controller.planning.safety_margin) * problem.controller.safety.w_max
+    held = carried = 0
+    for k in range(len(episode)):
+        a = fast.step(episode.q[k], wrench[k])
+        b = slow.step(episode.q[k], wrench[k])
+        assert a.status == b.status, k
+        assert a.message == b.message, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        assert a.wrench_bound == pytest.approx(b.wrench_bound, rel=1e-12), k
+        np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
+        # holding (not retracing: the distrusted bound within the planning limit)
+        if b.status is sm.Status.ASSUMPTION_FAILED and slow.bound.value <= w_lim:
+            held += 1
+            carried += fast.fused.active
+    assert fast.monitor.failed is sm.safety.Assumption(assumption)
+    assert held > 500
+    assert carried >= held - 2, f"{carried} of {held} holding ticks fused"
+    assert fast.energy.energy == pytest.approx(slow.energy.energy, rel=1e-9)
+    assert fast.bound.value == pytest.approx(slow.bound.value, rel=1e-12)
+
+
 def test_the_problem_is_built_on_demand_and_equals_the_readable_one() -> None:
     path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
     problem = sm.load_problem(path)
