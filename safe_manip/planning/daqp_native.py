@@ -9,10 +9,10 @@ DAQP's public C function instead, from inside its compiled kernel::
 (DAQP's ``api.h``; ``settings = NULL`` selects DAQP's defaults, the settings ``daqp.solve``
 passes when called without keywords). The function is the one the daqp Python package's
 extension module is built from and exports; :mod:`ctypes` finds it and the kernel calls it at
-its **address, an argument** (:func:`call_c`, an intrinsic through numba's public extension
-API): numba cannot cache a kernel that reads a ctypes pointer from a global — a kernel compiled
-again in every process would cost seconds per process — and a ctypes function passed as an
-argument costs ~2.5 µs per call to type.
+its **address, an argument** (:data:`call_c`, an intrinsic through numba's public extension
+API, :mod:`~safe_manip.planning.native`): numba cannot cache a kernel that reads a ctypes
+pointer from a global — a kernel compiled again in every process would cost seconds per
+process — and a ctypes function passed as an argument costs ~2.5 µs per call to type.
 
 The C structs ``DAQPProblem`` and ``DAQPResult`` are mirrored below as :mod:`ctypes`
 structures (their numpy record dtypes are what the kernel writes). Their layout is DAQP's and
@@ -30,9 +30,9 @@ import importlib.metadata
 from typing import Any
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
+
+from .native import c_function
 
 __all__ = ["ADDRESS", "AVAILABLE", "LAYOUT_VERSIONS", "MISFIT", "NativeDaqp", "call_c", "solve"]
 
@@ -109,18 +109,8 @@ AVAILABLE = _QUADPROG is not None
 ADDRESS: int = (ctypes.cast(_QUADPROG, ctypes.c_void_p).value or 0) if AVAILABLE else 0
 
 
-@intrinsic
-def call_c(typingctx: Any, address: Any, a: Any, b: Any, c: Any) -> Any:
-    """``void f(void *a, void *b, void *c)`` at ``address`` (integers), from compiled code."""
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        pointer = ir.IntType(8).as_pointer()
-        function_type = ir.FunctionType(ir.VoidType(), [pointer, pointer, pointer])
-        function = builder.inttoptr(args[0], function_type.as_pointer())
-        builder.call(function, [builder.inttoptr(arg, pointer) for arg in args[1:]])
-        return context.get_dummy_value()
-
-    return types.void(address, a, b, c), codegen
+#: ``void f(void *a, void *b, void *c)`` at ``address`` (integers), from compiled code.
+call_c = c_function("v:ppp")
 
 
 class NativeDaqp:
@@ -204,7 +194,7 @@ def solve(
     r.lam = lam.ctypes.data
     r.exitflag = 0
     sense[:m] = 0  # DAQP marks the active set in it
-    # settings NULL: DAQP's defaults (mypy reads the intrinsic's typing context as an argument)
-    call_c(address, result.ctypes.data, problem.ctypes.data, 0)  # type: ignore[call-arg]
+    # settings NULL: DAQP's defaults
+    call_c(address, result.ctypes.data, problem.ctypes.data, 0)
     r = result[0]
     return r.exitflag, r.setup_time + r.solve_time
