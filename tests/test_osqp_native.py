@@ -4,6 +4,7 @@ tick's own QPs and on random ones."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,8 @@ from hypothesis import strategies as st
 
 import safe_manip as sm
 from safe_manip.planning import osqp_native
-from safe_manip.planning.solvers import OSQP_SETTINGS, scaled_qp
+from safe_manip.planning.parts import Rows
+from safe_manip.planning.solvers import OSQP_SETTINGS, OsqpWorkspace, SolveStatus, scaled_qp
 
 osqp = pytest.importorskip("osqp")
 pytestmark = pytest.mark.skipif(
@@ -259,3 +261,78 @@ def test_rho_is_applied_as_osqp_applies_it() -> None:
             np.ones(5),
         )
         _assert_same(native, python)
+
+
+# ---------------------------------------------------------------------------- the workspace
+
+_EPISODE: dict[str, sm.Episode] = {}
+
+
+def _goal_b_ticks() -> list:
+    if "b" not in _EPISODE:
+        problem = sm.load_problem(PROBLEMS / "triangle_goal_b.toml")
+        _EPISODE["b"] = sm.simulate(problem, record_qp=True)
+    return list(_EPISODE["b"].qp)
+
+
+def _same_outcomes(ticks, options=None) -> tuple[int, int, set]:
+    """Both workspaces over ``ticks``: every outcome equal; (ticks, cold retries, messages)."""
+    native = OsqpWorkspace(options)
+    python = OsqpWorkspace(options, native=False)
+    assert native.is_native
+    assert not python.is_native
+    retries = 0
+    messages = set()
+    for k, tick in enumerate(ticks):
+        before = native.native.handle[osqp_native.H_SETUPS] if native.native is not None else 0
+        a, b = native.solve(tick), python.solve(tick)
+        assert a.status is b.status, k
+        np.testing.assert_array_equal(a.twist, b.twist)
+        assert a.slack == b.slack, k
+        assert a.limit_active == b.limit_active, k
+        assert a.message == b.message, k
+        assert native.polished == python.polished, k
+        after = native.native.handle[osqp_native.H_SETUPS]
+        retries += after - before > (1 if before == 0 else 0)
+        messages.add(a.message)
+    return len(ticks), retries, messages
+
+
+def test_the_native_workspace_is_the_python_workspace() -> None:
+    """OsqpWorkspace on its own C solver answers every tick of a goal-B run as OsqpWorkspace
+    on osqp.OSQP does: the same twist, slack, status, message, polishing."""
+    ticks, _, messages = _same_outcomes(_goal_b_ticks())
+    assert ticks > 500
+    assert "" in messages
+
+
+def test_the_native_workspace_retries_cold_as_the_python_one() -> None:
+    """With too few iterations for some warm starts (max_iter 200), the failed and unpolished
+    solves are retried cold, set up afresh — with the same outcomes and messages."""
+    _, retries, messages = _same_outcomes(_goal_b_ticks()[:1500], {"max_iter": 200})
+    assert retries > 20
+    assert any(m.startswith("warm start failed") for m in messages)
+
+
+def test_the_native_workspace_sets_up_afresh_when_the_rows_change() -> None:
+    """Ticks with another number of rows (here the joint-limit rows left out on every third)."""
+    ticks = []
+    for k, tick in enumerate(_goal_b_ticks()[:600]):
+        if k % 3 == 2:
+            tick = copy.copy(tick)
+            A, lower, upper = tick.rows
+            tick.rows = Rows(A[:-2], lower[:-2], upper[:-2])
+        ticks.append(tick)
+    native = OsqpWorkspace()
+    count, _, _ = _same_outcomes(ticks)
+    for tick in ticks[:6]:
+        native.solve(tick)
+    assert native.native.handle[osqp_native.H_SETUPS] >= 1
+    assert count == 600
+
+
+def test_settings_the_c_struct_lacks_use_osqp_from_python() -> None:
+    workspace = OsqpWorkspace({"solver_type": "direct"})
+    assert not workspace.is_native
+    tick = _goal_b_ticks()[700]
+    assert workspace.solve(tick).status is SolveStatus.OPTIMAL

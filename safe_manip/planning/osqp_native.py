@@ -68,6 +68,7 @@ __all__ = [
     "cleanup",
     "setup",
     "solve",
+    "solve_warm",
 ]
 
 #: osqp Python releases (major.minor) whose C library the mirror below is checked against.
@@ -253,8 +254,9 @@ _c_cleanup = c_function(_SIGNATURES["osqp_cleanup"])
     H_NNZ_A,
     H_RHO,  # 1: osqp_update_rho(settings.rho) after each setup (as osqp.OSQP.setup does)
     H_SETUPS,  # setups so far
-) = range(17)
-N_HANDLE = 17
+    H_LAST_P,  # 1: NativeOsqp.last_Px holds the P values last sent (solve_warm)
+) = range(18)
+N_HANDLE = 18
 
 
 def _declare(library: Any, name: str) -> Any:
@@ -409,6 +411,8 @@ class NativeOsqp:
         self.info = np.zeros(1, dtype=INFO)
         self.x = np.zeros(n)
         self.y = np.zeros(m)
+        #: P's values as last sent to OSQP (:func:`solve_warm`: valid if ``handle[H_LAST_P]``)
+        self.last_Px = np.zeros(nnz_P)
         self._finalizer = weakref.finalize(self, _free, self.handle, _LIBRARY.osqp_cleanup)
 
     def pattern(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
@@ -626,3 +630,64 @@ def solve(
         return C_ERROR, flag, 0, 0.0
     r = info[0]
     return r.status_val, r.status_polish, r.iter, r.run_time
+
+
+@njit(cache=True)
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal(a, b)`` (a NaN is never equal)."""
+    if a.shape[0] != b.shape[0]:
+        return False
+    for i in range(a.shape[0]):  # noqa: SIM110 - a loop numba compiles
+        if a[i] != b[i]:  # (True for a NaN)
+            return False
+    return True
+
+
+@njit(cache=True)
+def solve_warm(
+    handle: np.ndarray,
+    csc: np.ndarray,
+    settings: np.ndarray,
+    Px: np.ndarray,
+    last_Px: np.ndarray,
+    Ax: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    bounds: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    info: np.ndarray,
+) -> tuple[int, int, int, float]:
+    """One tick of the persistent workspace (``OsqpWorkspace._solve``'s calls): set up if no
+    solver is (a first tick, after a row-count change or a failure), else update — P's values
+    only if they changed since the last call — and solve, warm-started.
+
+    Args:
+        handle, csc, settings, last_Px, bounds, info: a :class:`NativeOsqp`'s arrays.
+        Px, Ax, q, lower, upper, x, y: as for :func:`setup` and :func:`solve`.
+
+    Returns:
+        :func:`solve`'s answer; :data:`C_ERROR` with the code if the setup failed. After an
+        error the solver is freed (the next call sets up afresh), as after ``osqp.OSQP``
+        raising.
+    """
+    if handle[H_SOLVER] == 0:
+        flag = setup(handle, csc, settings, Px, Ax, q, lower, upper, bounds)
+        if flag != 0:
+            handle[H_LAST_P] = 0
+            return (MISFIT if flag == MISFIT else C_ERROR), flag, 0, 0.0
+        update = 0
+    elif handle[H_LAST_P] != 0 and _same(Px, last_Px):
+        update = 1
+    else:
+        update = 2
+    answer = solve(handle, update, Px, Ax, q, lower, upper, bounds, x, y, info)
+    if answer[0] in (MISFIT, C_ERROR, NOT_SET_UP):
+        cleanup(handle)
+        handle[H_LAST_P] = 0
+        return answer
+    if last_Px.shape[0] == Px.shape[0]:
+        last_Px[:] = Px
+        handle[H_LAST_P] = 1
+    return answer

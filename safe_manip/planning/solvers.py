@@ -22,6 +22,7 @@ from qpsolvers.warnings import SparseConversionWarning
 
 from .. import kernels
 from ..exceptions import InvalidArgumentError
+from . import osqp_native
 from .qp import N_TWIST, N_VARS, TickQP, one_sided
 
 try:  # OSQP is a runtime dependency, but keep the failure actionable.
@@ -274,19 +275,31 @@ class OsqpWorkspace:
     """Persistent OSQP workspace for the tick QP: set up once, updated every tick.
 
     The problem is sent to OSQP as l <= Ax <= u with A = [the parts' rows; I] (the rows keep
-    their two sides, the identity carries the bounds), on dense sparsity patterns so that the
-    public ``osqp.OSQP.update`` always applies. The pattern is fixed by the number of rows the
-    parts give (each part always gives the same number); a tick with another number sets the
-    workspace up afresh. Each solve warm-starts from the previous one.
+    their two sides, the identity carries the bounds), on dense sparsity patterns so that an
+    update always applies. The pattern is fixed by the number of rows the parts give (each part
+    always gives the same number); a tick with another number sets the workspace up afresh.
+    Each solve warm-starts from the previous one.
+
+    Where OSQP's C API can be called from compiled code (:data:`osqp_native.AVAILABLE
+    <safe_manip.planning.osqp_native.AVAILABLE>`) the workspace drives its own C solver
+    (:class:`~safe_manip.planning.osqp_native.NativeOsqp`) — the same calls ``osqp.OSQP``
+    makes, the same answers bit for bit, without the Python around them; else, or with
+    ``native = False``, it calls ``osqp.OSQP``.
 
     Args:
         settings: OSQP settings on top of :data:`OSQP_SETTINGS`.
+        native: call OSQP's C API from compiled code where available (settings the C struct
+            does not have, such as ``solver_type``, make it call ``osqp.OSQP``).
     """
 
-    def __init__(self, settings: dict[str, Any] | None = None) -> None:
+    def __init__(self, settings: dict[str, Any] | None = None, native: bool = True) -> None:
         if _osqp is None:  # pragma: no cover
             raise InvalidArgumentError("solver", "osqp is not installed (pip install osqp)")
         self.settings = {**OSQP_SETTINGS, **(settings or {})}
+        fields = {name for name, *_ in osqp_native._Settings._fields_}
+        #: whether the workspace drives OSQP's C API from compiled code (``self.native``)
+        self.is_native = native and osqp_native.AVAILABLE and set(self.settings) <= fields
+        self.native: osqp_native.NativeOsqp | None = None
         self._solver: Any = None
         self._n_rows = -1
         self._P = _dense_csc((N_VARS, N_VARS), upper=True)
@@ -309,8 +322,24 @@ class OsqpWorkspace:
         self._A_dense[n_rows:] = np.eye(N_VARS)
         self._l = np.zeros(total)
         self._u = np.zeros(total)
+        self._drop()
+        if self.is_native:  # (the previous C solver is freed with its owner)
+            self.native = osqp_native.NativeOsqp(N_VARS, total, self.settings)
+
+    @property
+    def _set_up(self) -> bool:
+        """Whether a solver is set up (the next solve warm-starts)."""
+        if self.is_native:
+            return self.native is not None and bool(self.native.handle[osqp_native.H_SOLVER])
+        return self._solver is not None
+
+    def _drop(self) -> None:
+        """Forget the solver: the next solve sets up afresh, cold."""
         self._solver = None
         self._last_Px = None
+        if self.native is not None:
+            osqp_native.cleanup(self.native.handle)
+            self.native.handle[osqp_native.H_LAST_P] = 0
 
     def _fill(self, tick: TickQP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Values of P and A (in pattern order) and q for OSQP, in y = D x; sets l, u."""
@@ -336,8 +365,8 @@ class OsqpWorkspace:
         once more, cold, before the fallbacks of :func:`_finish` apply.
         """
         outcome = self._solve(tick)
-        if (outcome.status is SolveStatus.FAILED or not self.polished) and self._solver is not None:
-            self._solver = None
+        if (outcome.status is SolveStatus.FAILED or not self.polished) and self._set_up:
+            self._drop()
             retry = self._solve(tick)
             retry.solve_time += outcome.solve_time
             retry.message = retry.message or f"warm start failed ({outcome.message}); solved cold"
@@ -345,6 +374,8 @@ class OsqpWorkspace:
         return outcome
 
     def _solve(self, tick: TickQP) -> SolveOutcome:
+        if self.is_native:
+            return self._solve_native(tick)
         Px, Ax, q = self._fill(tick)
         start = time.perf_counter()
         try:
@@ -365,11 +396,30 @@ class OsqpWorkspace:
             self._last_Px = None
             return _finish(tick, None, time.perf_counter() - start, f"osqp raised {exc!r}")
         elapsed = time.perf_counter() - start
-        status = str(info.status)
+        return self._conclude(tick, str(info.status), int(info.status_polish), x, elapsed)
+
+    def _solve_native(self, tick: TickQP) -> SolveOutcome:
+        Px, Ax, q = self._fill(tick)
+        b = self.native
+        assert b is not None  # (made by _fill's _shape)
+        start = time.perf_counter()
+        status, polish, _, _ = osqp_native.solve_warm(
+            b.handle, b.csc, b.settings, Px, b.last_Px, Ax, q, self._l, self._u, b.bounds,
+            b.x, b.y, b.info,
+        )  # fmt: skip
+        elapsed = time.perf_counter() - start
+        if status in (osqp_native.C_ERROR, osqp_native.MISFIT):  # (the solver is dropped)
+            return _finish(tick, None, elapsed, f"osqp's C API failed (code {polish})")
+        return self._conclude(tick, b.status, polish, b.x, elapsed)
+
+    def _conclude(
+        self, tick: TickQP, status: str, polish: int, x: Any, elapsed: float
+    ) -> SolveOutcome:
+        """The outcome of a solve that returned: its status, polishing, the verified answer."""
         if "solved" not in status or "inaccurate" in status:
             return _finish(tick, None, elapsed, f"osqp status: {status}")
         outcome = _finish(tick, np.asarray(x, dtype=float) / self._scale, elapsed, "")
-        self.polished = info.status_polish == 1
+        self.polished = polish == 1
         if not self.polished:
             outcome.message = outcome.message or "osqp: polishing failed, ADMM answer used"
         return outcome
