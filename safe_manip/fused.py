@@ -21,7 +21,9 @@ configuration this module runs the same arithmetic as
 With DAQP, 2–4 are **one compiled call**, :func:`advance_daqp`: DAQP's C function is called from
 the kernel (:mod:`~safe_manip.planning.daqp_native`; with a daqp release whose C structs are not
 mirrored there, ``daqp.solve`` is called from Python between :func:`advance` and
-:func:`finish`).
+:func:`finish`). With the OSQP workspace on its C solver
+(:mod:`~safe_manip.planning.osqp_native`) they are one compiled call too, :func:`advance_osqp`:
+the workspace's fill, update, warm solve and cold retry inside the kernel.
 
 While the estimate warms up (excitation in place) the tick is :func:`measure` then
 :func:`warm_up`; during the start-up lag check, :func:`measure` (no estimator update) then
@@ -79,20 +81,21 @@ from .manipulator import (
     Status,
     StepResult,
 )
-from .planning import daqp_native
+from .planning import daqp_native, osqp_native
 from .planning.parts import Rows
 from .planning.planner import QPPlanner
 from .planning.qp import DEFAULT_ALPHA, N_TWIST, N_VARS, TickQP, assemble_params
 from .planning.solvers import (
     FEASIBILITY_TOL,
     DaqpWorkspace,
+    OsqpWorkspace,
     SolveOutcome,
     SolveStatus,
     TickSolver,
 )
 from .safety import CHECK_WINDOWS
 
-__all__ = ["FusedState", "FusedTick", "advance", "exp3", "finish", "log3"]
+__all__ = ["FusedState", "FusedTick", "advance", "advance_osqp", "exp3", "finish", "log3"]
 
 try:
     import daqp as _daqp
@@ -1329,6 +1332,254 @@ def advance_daqp(
     return code, status, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds
 
 
+# OSQP's one-call tick: what advance_osqp() reports (``report``), for the messages and the
+# workspace's state — the warm solve's (W_) and the cold retry's (R_) outcome: O_* kind, OSQP's
+# status value, its polishing (or the C error code), the verdict S_* and the verification.
+(
+    O_W_KIND,
+    O_W_STATUS,
+    O_W_CODE,
+    O_W_VERDICT,
+    O_W_WHY,
+    O_W_VIOLATION,
+    O_W_EXCESS,
+    O_W_SCALE,
+    O_W_ITER,
+    O_RETRIED,
+    O_R_KIND,
+    O_R_STATUS,
+    O_R_CODE,
+    O_R_ITER,
+    O_R_VERDICT,
+    O_R_WHY,
+    O_R_VIOLATION,
+    O_R_EXCESS,
+    O_R_SCALE,
+    O_POLISHED,  # the workspace's ``polished`` afterwards (−1: unchanged)
+    O_SECONDS,  # OSQP's own time, both solves [s]
+) = range(21)
+N_OSQP_REPORT = 21
+# Outcome kinds: the C API failed (the solver is dropped), a status that is not "solved", an
+# answer (verified: the verdict).
+K_C_ERROR, K_STATUS, K_ANSWER = 0, 1, 2
+_SOLVED = np.frombuffer(b"solved", dtype=np.uint8).copy()
+_INACCURATE = np.frombuffer(b"inaccurate", dtype=np.uint8).copy()
+
+
+@njit(cache=True)
+def _contains(text: np.ndarray, word: np.ndarray) -> bool:
+    """Whether the NUL-terminated bytes ``text`` contain ``word``."""
+    end = 0
+    while end < text.shape[0] and text[end] != 0:
+        end += 1
+    for start in range(end - word.shape[0] + 1):
+        found = True
+        for j in range(word.shape[0]):
+            if text[start + j] != word[j]:
+                found = False
+                break
+        if found:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _osqp_fill(
+    P: np.ndarray,
+    q_cost: np.ndarray,
+    A: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    alpha: float,
+    A_dense: np.ndarray,
+    low: np.ndarray,
+    up: np.ndarray,
+    P_rows: np.ndarray,
+    P_cols: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``OsqpWorkspace._fill`` (``scaled_qp``, the bounds as identity rows, the patterns'
+    order), the same arithmetic: (Px, Ax, q_y, d); ``A_dense``, ``low``, ``up`` written."""
+    d = np.ones(N_VARS)
+    d[3:N_TWIST] = alpha
+    inv = 1.0 / d
+    m = A.shape[0]
+    for r in range(m):
+        for j in range(N_VARS):
+            A_dense[r, j] = A[r, j] * inv[j]
+        low[r] = lower[r]
+        up[r] = upper[r]
+    for i in range(N_VARS):
+        low[m + i] = lb[i] * d[i]
+        up[m + i] = ub[i] * d[i]
+    Px = np.empty(P_rows.shape[0])
+    for k in range(P_rows.shape[0]):
+        i, j = P_rows[k], P_cols[k]
+        Px[k] = P[i, j] * (inv[i] * inv[j])
+    total = A_dense.shape[0]
+    Ax = np.empty(total * N_VARS)
+    for j in range(N_VARS):
+        for r in range(total):
+            Ax[j * total + r] = A_dense[r, j]
+    return Px, Ax, q_cost * inv, d
+
+
+@njit(cache=True)
+def _osqp_once(
+    solver: tuple[Any, ...],
+    Px: np.ndarray,
+    Ax: np.ndarray,
+    q_y: np.ndarray,
+    low: np.ndarray,
+    up: np.ndarray,
+    d: np.ndarray,
+    flat: np.ndarray,
+    n: int,
+    gamma: float,
+    limit_value: float,
+) -> tuple[int, int, int, int, float, np.ndarray, int, float, float, float, float]:
+    """``OsqpWorkspace._solve`` on the native solver: (kind, status, polishing or error code,
+    iterations, seconds, x (NaN: none), verdict ``S_*``, why, violation, excess, scale) — the
+    verdict that of ``planning.solvers._finish``."""
+    handle, csc, settings, last_Px, bounds, x_buffer, y_buffer, info = solver[:8]
+    status, code, iters, seconds = osqp_native.solve_warm(
+        handle, csc, settings, Px, last_Px, Ax, q_y, low, up, bounds, x_buffer, y_buffer, info
+    )
+    x = np.full(N_VARS, np.nan)
+    if status == osqp_native.C_ERROR or status == osqp_native.MISFIT:
+        return K_C_ERROR, status, code, 0, 0.0, x, S_FAILED, 0.0, 0.0, 0.0, 0.0
+    text = info[0].status
+    if not _contains(text, _SOLVED) or _contains(text, _INACCURATE):
+        return K_STATUS, status, code, iters, seconds, x, S_FAILED, 0.0, 0.0, 0.0, 0.0
+    x[:] = x_buffer[:N_VARS] / d
+    for i in range(N_VARS):
+        if not math.isfinite(x[i]):
+            return K_ANSWER, status, code, iters, seconds, x, S_FAILED, 0.0, 0.0, 0.0, 0.0
+    _, _, A, _, lower, upper, lb, ub = qp_views(flat, n, 1 + N_TWIST + n)
+    violation, row_value, still, scale = kernels.verify(
+        A, lower, upper, lb, ub, A[0, :N_TWIST], gamma, limit_value, x, 1e-9
+    )
+    excess = max(0.0, row_value - gamma * limit_value) - still
+    if violation <= FEASIBILITY_TOL and excess <= FEASIBILITY_TOL:
+        return K_ANSWER, status, code, iters, seconds, x, S_OPTIMAL, 0.0, 0.0, 0.0, 0.0
+    why = 1.0 if violation > FEASIBILITY_TOL else 2.0
+    verdict = S_SHRUNK if scale > 0.0 else S_FAILED
+    return K_ANSWER, status, code, iters, seconds, x, verdict, why, violation, excess, scale
+
+
+@njit(cache=True)
+def advance_osqp(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    wrench: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+    qp: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    flags: np.ndarray,
+    qdot: np.ndarray,
+    notes: np.ndarray,
+    solver: tuple[Any, ...],
+    fill: tuple[np.ndarray, ...],
+    report: np.ndarray,
+) -> tuple[Any, ...]:
+    """The whole tick after the kinematics in one call with the persistent OSQP workspace on
+    its C solver: :func:`advance`, ``OsqpWorkspace.solve`` — the QP filled as ``_fill`` fills
+    it, updated and solved warm (:func:`~safe_manip.planning.osqp_native.solve_warm`), and a
+    failed or unpolished warm solve retried cold, set up afresh — and :func:`finish`.
+
+    Args:
+        solver: the workspace's :class:`~safe_manip.planning.osqp_native.NativeOsqp` arrays
+            (handle, csc, settings, last_Px, bounds, x, y, info, and an OSQPInfo buffer that
+            keeps the warm solve's info when it is retried).
+        fill: the workspace's A (with the identity rows), l, u, and P's pattern (rows, cols).
+        report: (``N_OSQP_REPORT``,) written: the ``O_*`` slots.
+        The rest: as :func:`advance_daqp`.
+
+    Returns:
+        (:func:`advance`'s code, :func:`finish`'s code, budget, α̂, task error, limit value, k,
+        flat, slack); with a code other than ``ADVANCE_OK`` only the first six mean anything.
+    """
+    code, budget, alpha, task_error, limit_value, k, flat = advance(
+        q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags
+    )
+    out[5] = out[0]
+    out[6] = out[1]
+    if code != ADVANCE_OK:
+        return code, T_NORMAL, budget, alpha, task_error, limit_value, k, flat, 0.0
+    n = q.shape[0]
+    _, P, A, q_cost, lower, upper, lb, ub = qp_views(flat, n, 1 + N_TWIST + n)
+    qp_alpha = alpha if math.isfinite(alpha) and alpha > 0.0 else DEFAULT_ALPHA
+    A_dense, low, up, P_rows, P_cols = fill
+    Px, Ax, q_y, d = _osqp_fill(
+        P, q_cost, A, lower, upper, lb, ub, qp_alpha, A_dense, low, up, P_rows, P_cols
+    )
+    gamma = qp[11]
+    handle, info, info_warm = solver[0], solver[7], solver[8]
+    report[:] = 0.0
+    report[O_POLISHED] = -1.0
+    kind, status, error, iters, seconds, x, verdict, why, violation, excess, scale = _osqp_once(
+        solver, Px, Ax, q_y, low, up, d, flat, n, gamma, limit_value
+    )
+    report[O_W_KIND], report[O_W_STATUS], report[O_W_CODE] = kind, status, error
+    report[O_W_VERDICT], report[O_W_WHY], report[O_W_VIOLATION] = verdict, why, violation
+    report[O_W_EXCESS], report[O_W_SCALE], report[O_W_ITER] = excess, scale, iters
+    report[O_SECONDS] = seconds
+    polished = True
+    if kind == K_ANSWER:
+        polished = error == 1
+        report[O_POLISHED] = 1.0 if polished else 0.0
+    if (verdict == S_FAILED or not polished) and handle[osqp_native.H_SOLVER] != 0:
+        info_warm[0] = info[0]
+        osqp_native.cleanup(handle)  # OsqpWorkspace._drop: set up afresh, cold
+        handle[osqp_native.H_LAST_P] = 0
+        kind, status, error, iters, seconds, x, verdict, why, violation, excess, scale = _osqp_once(
+            solver, Px, Ax, q_y, low, up, d, flat, n, gamma, limit_value
+        )
+        report[O_RETRIED] = 1.0
+        report[O_R_KIND], report[O_R_STATUS], report[O_R_CODE] = kind, status, error
+        report[O_R_VERDICT], report[O_R_WHY], report[O_R_VIOLATION] = verdict, why, violation
+        report[O_R_EXCESS], report[O_R_SCALE], report[O_R_ITER] = excess, scale, iters
+        report[O_SECONDS] += seconds
+        if kind == K_ANSWER:
+            report[O_POLISHED] = 1.0 if error == 1 else 0.0
+    done, slack = finish(
+        True,
+        x,
+        S_OPTIMAL,
+        0.0,
+        False,
+        flat,
+        limit_value,
+        gamma,
+        q,
+        J,
+        arm,
+        c,
+        budget,
+        flags[G_EXPLORING] == 1,
+        mats[M_K],
+        out[5].copy(),
+        rings,
+        meta,
+        out,
+        qdot,
+        notes,
+    )
+    return code, done, budget, alpha, task_error, limit_value, k, flat, slack
+
+
 # ---------------------------------------------------------------------------- the Python side
 
 
@@ -1723,6 +1974,12 @@ class FusedTick:
         if self._daqp and daqp_native.AVAILABLE:
             b = daqp_native.NativeDaqp(N_VARS, 1 + N_TWIST + self._n)
             self._native = (b.problem, b.result, b.x, b.lam, b.sense)
+        #: the OSQP workspace whose C solver the one-call tick drives (advance_osqp), if any
+        self._osqp: OsqpWorkspace | None = None
+        if type(solver) is OsqpWorkspace and solver.is_native:
+            self._osqp = solver
+        self._osqp_arrays: tuple[Any, ...] = ()  # (its NativeOsqp, the solver and fill tuples)
+        self._osqp_report = np.zeros(N_OSQP_REPORT)
         self.constants = _constants(manip, self._daqp)
 
     @staticmethod
@@ -1872,6 +2129,42 @@ class FusedTick:
             tick = _LazyTick(flat, n, out[6].copy(), w_plan, alpha, limit_value, self._qp)
             message = f"daqp exit flag {flag}" if flag < 1 else ""
             return self._conclude(done, slack, True, message, qdot, tick, seconds, context)
+        if warm and not self._layers and self._osqp is not None:  # one compiled call
+            solver, fill = self._osqp_buffers()
+            code, done, budget, alpha, task_error, limit_value, k, flat, slack = advance_osqp(
+                q,
+                R,
+                p,
+                J,
+                wrench,
+                *s.arrays,
+                c,
+                self._qp,
+                self._arm_rows,
+                out,
+                flags,
+                qdot,
+                self._notes,
+                solver,
+                fill,
+                self._osqp_report,
+            )
+            if code == ADVANCE_READABLE:
+                self.store()
+                return None
+            K = s.mats[M_K].copy()
+            self._publish(K)
+            w_plan = out[5].copy()
+            context = self._context(R, p, K, w_plan, alpha, task_error)
+            if code == ADVANCE_GOAL:
+                return self._goal(context)
+            tick = _LazyTick(flat, n, out[6].copy(), w_plan, alpha, limit_value, self._qp)
+            report = self._osqp_report
+            if report[O_POLISHED] >= 0.0:
+                self._osqp.polished = bool(report[O_POLISHED])
+            message = self._osqp_message()
+            seconds = float(report[O_SECONDS])
+            return self._conclude(done, slack, True, message, qdot, tick, seconds, context)
         if warm and not self._layers:
             answer = advance(q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, out, flags)
             if answer[0] == ADVANCE_READABLE:
@@ -1949,6 +2242,52 @@ class FusedTick:
             self._notes,
         )
         return self._conclude(done, slack, raw, message, qdot, tick, solve_time, context)
+
+    def _osqp_buffers(self) -> tuple[tuple[Any, ...], tuple[np.ndarray, ...]]:
+        """The OSQP workspace's arrays for :func:`advance_osqp` (its patterns shaped for this
+        robot's rows first: a workspace that had another number sets up afresh)."""
+        ws = self._osqp
+        assert ws is not None
+        rows = 1 + N_TWIST + self._n
+        if ws._n_rows != rows:
+            ws._shape(rows)
+        native = ws.native
+        if not self._osqp_arrays or self._osqp_arrays[0] is not native:
+            assert native is not None
+            info_warm = np.zeros(1, dtype=osqp_native.INFO)
+            solver = (
+                native.handle,
+                native.csc,
+                native.settings,
+                native.last_Px,
+                native.bounds,
+                native.x,
+                native.y,
+                native.info,
+                info_warm,
+            )
+            P_rows = np.ascontiguousarray(ws._P_rows, dtype=np.int64)
+            P_cols = np.ascontiguousarray(ws._P_cols, dtype=np.int64)
+            fill = (ws._A_dense, ws._l, ws._u, P_rows, P_cols)
+            self._osqp_arrays = (native, solver, fill)
+        return self._osqp_arrays[1], self._osqp_arrays[2]
+
+    def _osqp_message(self) -> str:
+        """The message ``OsqpWorkspace.solve`` gives the outcome :func:`advance_osqp` reports."""
+        r = self._osqp_report
+        infos = self._osqp_arrays[1]
+        warm_info = infos[8] if r[O_RETRIED] else infos[7]
+        warm = _osqp_outcome_message(
+            r[O_W_KIND], r[O_W_CODE], r[O_W_VERDICT], r[O_W_WHY], r[O_W_VIOLATION],
+            r[O_W_EXCESS], r[O_W_SCALE], warm_info,
+        )  # fmt: skip
+        if not r[O_RETRIED]:
+            return warm
+        retry = _osqp_outcome_message(
+            r[O_R_KIND], r[O_R_CODE], r[O_R_VERDICT], r[O_R_WHY], r[O_R_VIOLATION],
+            r[O_R_EXCESS], r[O_R_SCALE], infos[7],
+        )  # fmt: skip
+        return retry or f"warm start failed ({warm}); solved cold"
 
     def _context(
         self,
@@ -2170,6 +2509,37 @@ _STATUSES = {
 }
 
 _NAN7 = np.full(N_VARS, np.nan)  # (writeable: a read-only array is another numba type)
+
+
+def _osqp_outcome_message(
+    kind: float,
+    code: float,
+    verdict: float,
+    why: float,
+    violation: float,
+    excess: float,
+    scale: float,
+    info: np.ndarray,
+) -> str:
+    """``OsqpWorkspace._solve``'s message for one solve :func:`advance_osqp` reported."""
+    if kind == K_C_ERROR:
+        return f"osqp's C API failed (code {int(code)})"
+    status = bytes(info[0]["status"]).split(b"\0")[0].decode(errors="replace")
+    if kind == K_STATUS:
+        return f"osqp status: {status}"
+    message = ""
+    if verdict != S_OPTIMAL and why:
+        reason = (
+            f"answer violated constraints by {violation:.3g}"
+            if why == 1.0
+            else f"answer needs {excess:.3g} N more slack than standing still"
+        )
+        message = f"{reason}; scaled by {scale:.3g}"
+    elif verdict == S_FAILED:
+        message = "solver returned no finite solution"
+    if code != 1:
+        message = message or "osqp: polishing failed, ADMM answer used"
+    return message
 
 
 class _Context(NamedTuple):

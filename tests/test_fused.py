@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 import safe_manip as sm
 from safe_manip import fused, kernels
-from safe_manip.planning import daqp_native
+from safe_manip.planning import daqp_native, osqp_native
 from safe_manip.validation.campaign import (
     BlindStiffnessEstimator,
     FailingSolver,
@@ -437,3 +437,98 @@ def test_positive_definite_is_the_sign_of_the_smallest_eigenvalue(seed: int, shi
     if abs(smallest) > 1e-9:
         assert kernels.positive_definite(M) == (smallest > 0.0)
     assert not kernels.positive_definite(np.full((6, 6), np.nan))
+
+
+# ---------------------------------------------------------------------------- OSQP in one call
+
+
+@pytest.mark.skipif(not osqp_native.AVAILABLE, reason="this osqp's C structs are not mirrored")
+def test_the_one_call_osqp_tick_is_the_python_called_osqp_tick() -> None:
+    """With the OSQP workspace the tick after the kinematics is one compiled call (OSQP's C API
+    called from the kernel, the workspace's fill, warm start and cold retry in it): bit for bit
+    what the fused tick does calling ``osqp.OSQP`` from Python, messages included."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    native = _controller(problem, "osqp", fused_tick=True)
+    python = _controller(
+        problem, "osqp", fused_tick=True, solver=sm.planning.OsqpWorkspace(native=False)
+    )
+    assert native.fused._osqp is not None
+    assert python.fused._osqp is None
+    one_call = 0
+    for k in range(len(episode)):
+        ready = native.estimator.ready
+        a = native.step(episode.q[k], episode.wrench[k])
+        b = python.step(episode.q[k], episode.wrench[k])
+        assert a.status == b.status, k
+        np.testing.assert_array_equal(a.qdot, b.qdot)
+        np.testing.assert_array_equal(a.twist, b.twist)
+        assert a.message == b.message, k
+        if native.fused.active and ready and a.status is not sm.Status.GOAL_REACHED:
+            assert 0.0 < a.solve_time < 0.05, k  # OSQP's own clock
+            one_call += 1
+    assert one_call > 3000
+    assert native.planner.solver.polished == python.planner.solver.polished
+
+
+@pytest.mark.skipif(not osqp_native.AVAILABLE, reason="this osqp's C structs are not mirrored")
+def test_osqp_that_does_not_converge_inside_the_one_call_tick_holds_still() -> None:
+    """OSQP out of iterations (max_iter 1: the warm solve and its cold retry fail) makes the
+    one-call tick hold still with the reason the workspace gives, as the readable tick does."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    settings = {"max_iter": 1}
+    fast = _controller(problem, "osqp", fused_tick=True, solver=sm.planning.OsqpWorkspace(settings))
+    slow = _controller(
+        problem,
+        "osqp",
+        fused_tick=False,
+        solver=sm.planning.OsqpWorkspace(settings, native=False),
+    )
+    assert fast.fused._osqp is not None
+    held = 0
+    for k in range(1500):
+        a = fast.step(episode.q[k], episode.wrench[k])
+        b = slow.step(episode.q[k], episode.wrench[k])
+        assert a.status == b.status, k
+        assert a.message == b.message, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k  # (the readable QP: ~1e-16 apart)
+        if a.status is sm.Status.HOLD_SOLVER_FAILURE:
+            held += 1
+            assert not np.any(a.qdot)
+            assert a.message == "osqp status: maximum iterations reached"
+    assert held > 100
+    assert fast.fused.active  # a failed solve is a fused tick's outcome, not a hand-over
+
+
+@pytest.mark.skipif(not osqp_native.AVAILABLE, reason="this osqp's C structs are not mirrored")
+def test_a_c_error_inside_the_one_call_osqp_tick_holds_still() -> None:
+    """osqp_solve returning an error code (here a stand-in C function that returns 7) holds the
+    tick still with the code; the solver is dropped and the next tick set up afresh."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    episode = _recording(path, "daqp")
+    manip = _controller(problem, "osqp", fused_tick=True)
+    for k in range(2500):
+        manip.step(episode.q[k], episode.wrench[k])
+    assert manip.fused.active
+    handle = manip.planner.solver.native.handle
+    real = int(handle[osqp_native.H_SOLVE])
+    setups = int(handle[osqp_native.H_SETUPS])
+
+    @ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p)
+    def failing(solver):
+        return 7
+
+    handle[osqp_native.H_SOLVE] = ctypes.cast(failing, ctypes.c_void_p).value
+    a = manip.step(episode.q[2500], episode.wrench[2500])
+    assert a.status is sm.Status.HOLD_SOLVER_FAILURE
+    assert a.message == "osqp's C API failed (code 7)"
+    assert not np.any(a.qdot)
+    assert handle[osqp_native.H_SOLVER] == 0  # dropped
+    handle[osqp_native.H_SOLVE] = real
+    b = manip.step(episode.q[2501], episode.wrench[2501])
+    assert b.status is not sm.Status.HOLD_SOLVER_FAILURE
+    assert handle[osqp_native.H_SETUPS] == setups + 1
