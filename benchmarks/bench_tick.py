@@ -53,10 +53,13 @@ REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "bench_tick.json"
 
 
-def _controller(problem: sm.ManipulationProblem, **planning: Any) -> sm.SafeManipulator:
+def _controller(
+    problem: sm.ManipulationProblem, solver_object: Any = None, **planning: Any
+) -> sm.SafeManipulator:
     robot = problem.make_robot()
     config = problem.controller.replace(planning=planning)
-    return sm.SafeManipulator(robot, problem.task_frame(robot) * problem.goal, config)
+    goal = problem.task_frame(robot) * problem.goal
+    return sm.SafeManipulator(robot, goal, config, solver=solver_object)
 
 
 def _first_timed_tick(traj: bench_step.Trajectory) -> int:
@@ -70,10 +73,17 @@ class StepRunner:
     readable tick, the fused one switched off)."""
 
     def __init__(
-        self, label: str, problem, traj, first: int, fused: bool = True, **planning: Any
+        self,
+        label: str,
+        problem,
+        traj,
+        first: int,
+        fused: bool = True,
+        solver_object: Any = None,
+        **planning: Any,
     ) -> None:
         self.label = label
-        self.manip = _controller(problem, **planning)
+        self.manip = _controller(problem, solver_object, **planning)
         if not fused:
             self.manip.fused = None
         self.traj = traj
@@ -221,6 +231,38 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
     return result
 
 
+def osqp_distribution(problem, traj, first: int) -> dict[str, Any]:
+    """OSQP's own numbers on the one-call OSQP tick, a separate pass over the timed ticks:
+    its iterations and its own clock (update, solve, polish; a cold retry's setup included),
+    and how many ticks were retried cold or left unpolished."""
+    from safe_manip import fused as sm_fused
+
+    manip = _controller(problem, solver="osqp")
+    for k in range(first):
+        manip.step(traj.q[k], traj.wrench[k])
+    workspace = manip.planner.solver  # type: ignore[attr-defined]
+    fused = manip.fused
+    iterations, seconds = [], []
+    retried = unpolished = one_call = 0
+    for k in range(first, len(traj.q)):
+        result = manip.step(traj.q[k], traj.wrench[k])
+        if workspace.native is None or result.status is sm.Status.GOAL_REACHED:
+            continue
+        iterations.append(int(workspace.native.info[0]["iter"]))
+        seconds.append(result.solve_time)
+        if fused is not None and fused.active and fused._osqp is not None:
+            one_call += 1
+            retried += bool(fused._osqp_report[sm_fused.O_RETRIED])
+        unpolished += not workspace.polished
+    return {
+        "iterations": _percentiles(np.array(iterations, dtype=float)),
+        "osqp_own_us": _percentiles(np.array(seconds) * 1e6),
+        "one_call_ticks": one_call,
+        "retried_cold": retried,
+        "unpolished": unpolished,
+    }
+
+
 def _percentiles(us: np.ndarray) -> dict[str, float]:
     return {
         "median": float(np.median(us)),
@@ -299,7 +341,21 @@ def main(argv: list[str] | None = None) -> int:
     ticks = range(first, len(traj.q))
     runners: list[Any] = [
         StepRunner("step: DAQP fast path (fused tick)", problem, traj, first, solver="daqp"),
-        StepRunner("step: OSQP fast path (fused tick)", problem, traj, first, solver="osqp"),
+        StepRunner(
+            "step: OSQP fast path (fused tick, one compiled call)",
+            problem,
+            traj,
+            first,
+            solver="osqp",
+        ),
+        StepRunner(
+            "step: OSQP fast path (fused tick, osqp.OSQP called from Python: before)",
+            problem,
+            traj,
+            first,
+            solver_object=sm.planning.OsqpWorkspace(native=False),
+            solver="osqp",
+        ),
         StepRunner(
             "step: DAQP, readable tick (compiled QP)",
             problem,
@@ -338,6 +394,7 @@ def main(argv: list[str] | None = None) -> int:
         "git_commit": bench_step.git_commit(),
         "ticks_us": timed,
         "fused_stages_us": stage_breakdown(problem, traj, first),
+        "osqp_one_call": osqp_distribution(problem, traj, first),
         "first_call": {"disk_cache_warm": first_call(False), "disk_cache_cold": first_call(True)},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -370,6 +427,15 @@ def markdown(results: dict[str, Any]) -> str:
     ]
     for label, r in results["fused_stages_us"].items():
         lines.append(f"| {label} | {r['median']:.1f} |")
+    o = results["osqp_one_call"]
+    lines += [
+        "",
+        f"OSQP on the one-call tick ({o['one_call_ticks']} ticks; {o['retried_cold']} retried "
+        f"cold, {o['unpolished']} unpolished): iterations median {o['iterations']['median']:.0f}, "
+        f"p95 {o['iterations']['p95']:.0f}, max {o['iterations']['max']:.0f}; OSQP's own time "
+        f"median {o['osqp_own_us']['median']:.1f} µs, p95 {o['osqp_own_us']['p95']:.1f}, "
+        f"p99 {o['osqp_own_us']['p99']:.1f}",
+    ]
     for which, r in results["first_call"].items():
         lines.append(
             f"\nfirst call ({which.replace('_', ' ')}): import {r['import_s']:.2f} s, "

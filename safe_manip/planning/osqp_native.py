@@ -506,8 +506,9 @@ def setup(
 
     Args:
         handle, csc, settings, bounds: a :class:`NativeOsqp`'s arrays.
-        Px: P's upper triangle in pattern order; Ax: A in pattern order (column by column).
-        q (n,), lower, upper (m,): the rest of the QP (l, u). All C-contiguous float64.
+        Px: P's upper triangle in pattern order; ``Ax`` A in pattern order (column by
+            column); ``q`` (n,), ``lower`` and ``upper`` (m,) the rest of the QP (l, u). All
+            C-contiguous float64.
 
     Returns:
         0, OSQP's error code (nothing set up), or :data:`MISFIT` (nothing called).
@@ -580,7 +581,8 @@ def solve(
         handle, bounds, info: a :class:`NativeOsqp`'s arrays; x (≥ n), y (≥ m) buffers.
         update: 0 — nothing (solve what :func:`setup` set up); 1 — q, l, u and A's values;
             2 — and P's.
-        Px, Ax, q, lower, upper: as for :func:`setup` (only read as ``update`` says).
+        Px: and ``Ax``, ``q``, ``lower``, ``upper``: as for :func:`setup` (only read as
+            ``update`` says).
 
     Returns:
         (OSQP's status value — 1 solved, see ``osqp_api_constants.h`` —, its polishing status
@@ -665,7 +667,8 @@ def solve_warm(
 
     Args:
         handle, csc, settings, last_Px, bounds, info: a :class:`NativeOsqp`'s arrays.
-        Px, Ax, q, lower, upper, x, y: as for :func:`setup` and :func:`solve`.
+        Px: and ``Ax``, ``q``, ``lower``, ``upper``, ``x``, ``y``: as for :func:`setup` and
+            :func:`solve`.
 
     Returns:
         :func:`solve`'s answer; :data:`C_ERROR` with the code if the setup failed. After an
