@@ -1358,6 +1358,52 @@ def finish(
 
 
 @njit(cache=True)
+def _finish_answer(
+    x: np.ndarray,
+    flat: np.ndarray,
+    limit_value: float,
+    gamma: float,
+    q: np.ndarray,
+    J: np.ndarray,
+    arm: np.ndarray,
+    c: np.ndarray,
+    budget: float,
+    flags: np.ndarray,
+    mats: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    out: np.ndarray,
+    qdot: np.ndarray,
+    notes: np.ndarray,
+) -> tuple[int, float]:
+    """:func:`finish` on a C solver's raw answer ``x`` (NaN: none), checked in full, after
+    :func:`advance` (``out[5]`` keeps the wrench planned on)."""
+    return finish(
+        True,
+        x,
+        S_OPTIMAL,
+        0.0,
+        False,
+        flat,
+        limit_value,
+        gamma,
+        q,
+        J,
+        arm,
+        c,
+        budget,
+        flags[G_EXPLORING] == 1,
+        mats[M_K],
+        out[5].copy(),
+        rings,
+        meta,
+        out,
+        qdot,
+        notes,
+    )
+
+
+@njit(cache=True)
 def advance_daqp(
     address: int,
     q: np.ndarray,
@@ -1408,29 +1454,10 @@ def advance_daqp(
         address, P_y, q_y, rows, up, low, problem, result, x, lam, sense
     )
     answer = x / d if flag >= 1 else np.full(N_VARS, np.nan)
-    status, slack = finish(
-        True,
-        answer,
-        S_OPTIMAL,
-        0.0,
-        False,
-        flat,
-        limit_value,
-        qp[11],
-        q,
-        J,
-        arm,
-        c,
-        budget,
-        flags[G_EXPLORING] == 1,
-        mats[M_K],
-        out[5].copy(),
-        rings,
-        meta,
-        out,
-        qdot,
-        notes,
-    )
+    status, slack = _finish_answer(
+        answer, flat, limit_value, qp[11], q, J, arm, c, budget, flags, mats, rings, meta, out,
+        qdot, notes,
+    )  # fmt: skip
     return code, status, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds
 
 
@@ -1656,29 +1683,10 @@ def advance_osqp(
         report[O_SECONDS] += seconds
         if kind == K_ANSWER:
             report[O_POLISHED] = 1.0 if error == 1 else 0.0
-    done, slack = finish(
-        True,
-        x,
-        S_OPTIMAL,
-        0.0,
-        False,
-        flat,
-        limit_value,
-        gamma,
-        q,
-        J,
-        arm,
-        c,
-        budget,
-        flags[G_EXPLORING] == 1,
-        mats[M_K],
-        out[5].copy(),
-        rings,
-        meta,
-        out,
-        qdot,
+    done, slack = _finish_answer(
+        x, flat, limit_value, gamma, q, J, arm, c, budget, flags, mats, rings, meta, out, qdot,
         notes,
-    )
+    )  # fmt: skip
     return code, done, budget, alpha, task_error, limit_value, k, flat, slack
 
 

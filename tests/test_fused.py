@@ -288,17 +288,22 @@ def test_the_one_call_tick_is_the_python_called_daqp_tick() -> None:
     assert native_ticks > 3000
 
 
+def _fused_on_goal_b(solver: str, ticks: int) -> tuple[sm.SafeManipulator, sm.Episode]:
+    """A controller fed the first ``ticks`` of the goal-B recording, on the fused path."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    episode = _recording(path, "daqp")
+    manip = _controller(sm.load_problem(path), solver, fused_tick=True)
+    for k in range(ticks):
+        manip.step(episode.q[k], episode.wrench[k])
+    assert manip.fused.active
+    return manip, episode
+
+
 @pytest.mark.skipif(not daqp_native.AVAILABLE, reason="this daqp's C structs are not mirrored")
 def test_a_daqp_failure_inside_the_one_call_tick_holds_still(monkeypatch) -> None:
     """DAQP's exit flag < 1 (here a stand-in C function that reports -3) makes the tick hold
     still with the reason, as the readable tick does."""
-    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
-    problem = sm.load_problem(path)
-    episode = _recording(path, "daqp")
-    manip = _controller(problem, "daqp", fused_tick=True)
-    for k in range(2500):
-        manip.step(episode.q[k], episode.wrench[k])
-    assert manip.fused.active
+    manip, episode = _fused_on_goal_b("daqp", 2500)
 
     @ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)
     def failing(result, problem, settings):
@@ -581,13 +586,7 @@ def test_osqp_that_does_not_converge_inside_the_one_call_tick_holds_still() -> N
 def test_a_c_error_inside_the_one_call_osqp_tick_holds_still() -> None:
     """osqp_solve returning an error code (here a stand-in C function that returns 7) holds the
     tick still with the code; the solver is dropped and the next tick set up afresh."""
-    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
-    problem = sm.load_problem(path)
-    episode = _recording(path, "daqp")
-    manip = _controller(problem, "osqp", fused_tick=True)
-    for k in range(2500):
-        manip.step(episode.q[k], episode.wrench[k])
-    assert manip.fused.active
+    manip, episode = _fused_on_goal_b("osqp", 2500)
     handle = manip.planner.solver.native.handle
     real = int(handle[osqp_native.H_SOLVE])
     setups = int(handle[osqp_native.H_SETUPS])
