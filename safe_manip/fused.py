@@ -1049,6 +1049,35 @@ def _command(
 
 
 @njit(cache=True)
+def _move(
+    q: np.ndarray,
+    J: np.ndarray,
+    twist: np.ndarray,
+    budget: float,
+    rings: Rings,
+    meta: np.ndarray,
+    c: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    qdot: np.ndarray,
+) -> None:
+    """SafeManipulator._move: ``twist`` (a probe's, the warm-up's or the lag check's, already
+    in the budget) commanded through the arm's damped least squares, the achieved twist
+    re-scaled into the budget and committed (WrenchBound.commit). Writes q̇ and ``out[0]``
+    (the achieved twist)."""
+    row_scale = arm[3, :6]
+    J_s = np.empty_like(J)
+    for i in range(6):
+        J_s[i] = row_scale[i] * J[i]
+    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
+    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
+    if c[C_LATENCY] > 0.0:
+        moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
+        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+    out[0] = achieved
+
+
+@njit(cache=True)
 def warm_up(
     q: np.ndarray,
     R: np.ndarray,
@@ -1087,16 +1116,7 @@ def warm_up(
     lost = 1.0 - min(1.0, max(0.0, gap / (0.2 * c[C_W_MAX])))
     twist = twist - (lost * WARMUP_RETURN_RATE) * vecs[V_POSE_NOW]
     twist = twist * _budget_scale(twist, budget, c)
-    row_scale = arm[3, :6]
-    J_s = np.empty_like(J)
-    for i in range(6):
-        J_s[i] = row_scale[i] * J[i]
-    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
-    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
-    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
-        moved = _motion_norm(achieved, length) * c[C_DT]
-        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
-    out[0] = achieved
+    _move(q, J, twist, budget, rings, meta, c, arm, out, qdot)
     return _task_error(R, p, poses, F[F_ALPHA])
 
 
@@ -1144,16 +1164,7 @@ def lag_check(
         twist[:] = vecs[V_LAG_VELOCITY]
     elif c[C_LAG_HOLD] < k <= c[C_LAG_HOLD] + c[C_LAG_MOVE]:
         twist[:] = -vecs[V_LAG_VELOCITY]
-    row_scale = arm[3, :6]
-    J_s = np.empty_like(J)
-    for i in range(6):
-        J_s[i] = row_scale[i] * J[i]
-    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
-    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
-    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
-        moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
-        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
-    out[0] = achieved
+    _move(q, J, twist, budget, rings, meta, c, arm, out, qdot)
 
 
 @njit(cache=True)
@@ -1214,16 +1225,7 @@ def probe(
     speed = c[C_PROBE_SPEED] if axis < 3 else c[C_PROBE_TURN]
     twist[axis] = speed if ints[I_PROBE_OUTWARD] == 1 else -speed
     twist = twist * _budget_scale(twist, budget, c)
-    row_scale = arm[3, :6]
-    J_s = np.empty_like(J)
-    for i in range(6):
-        J_s[i] = row_scale[i] * J[i]
-    inverse = kernels.damped_inverse(J_s, c[C_DAMP_THRESHOLD], c[C_MAX_DAMPING])
-    achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
-    if c[C_LATENCY] > 0.0:  # WrenchBound.commit
-        moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
-        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
-    out[0] = achieved
+    _move(q, J, twist, budget, rings, meta, c, arm, out, qdot)
     return _task_error(R, p, poses, F[F_ALPHA])
 
 
