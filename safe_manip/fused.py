@@ -1494,24 +1494,19 @@ N_OSQP_REPORT = 21
 # answer (verified: the verdict).
 K_C_ERROR, K_STATUS, K_ANSWER = 0, 1, 2
 _SOLVED = np.frombuffer(b"solved", dtype=np.uint8).copy()
-_INACCURATE = np.frombuffer(b"inaccurate", dtype=np.uint8).copy()
 
 
 @njit(cache=True)
-def _contains(text: np.ndarray, word: np.ndarray) -> bool:
-    """Whether the NUL-terminated bytes ``text`` contain ``word``."""
-    end = 0
-    while end < text.shape[0] and text[end] != 0:
-        end += 1
-    for start in range(end - word.shape[0] + 1):
-        found = True
-        for j in range(word.shape[0]):
-            if text[start + j] != word[j]:
-                found = False
-                break
-        if found:
-            return True
-    return False
+def _is(text: np.ndarray, word: np.ndarray) -> bool:
+    """Whether the NUL-terminated bytes ``text`` are ``word`` (OSQP's status strings include
+    "unsolved" and "solved inaccurate": only "solved" itself is an answer)."""
+    n = word.shape[0]
+    if text.shape[0] <= n or text[n] != 0:
+        return False
+    for j in range(n):  # noqa: SIM110 - a loop numba compiles
+        if text[j] != word[j]:
+            return False
+    return True
 
 
 @njit(cache=True)
@@ -1581,7 +1576,7 @@ def _osqp_once(
     if status == osqp_native.C_ERROR or status == osqp_native.MISFIT:
         return K_C_ERROR, status, code, 0, 0.0, x, S_FAILED, 0.0, 0.0, 0.0, 0.0
     text = info[0].status
-    if not _contains(text, _SOLVED) or _contains(text, _INACCURATE):
+    if not _is(text, _SOLVED):
         return K_STATUS, status, code, iters, seconds, x, S_FAILED, 0.0, 0.0, 0.0, 0.0
     x[:] = x_buffer[:N_VARS] / d
     for i in range(N_VARS):

@@ -336,3 +336,23 @@ def test_settings_the_c_struct_lacks_use_osqp_from_python() -> None:
     assert not workspace.is_native
     tick = _goal_b_ticks()[700]
     assert workspace.solve(tick).status is SolveStatus.OPTIMAL
+
+
+@pytest.mark.parametrize(
+    ("status", "answer"),
+    [("solved", True), ("unsolved", False), ("solved inaccurate", False), ("", False)],
+)
+def test_only_solved_is_an_answer(status: str, answer: bool) -> None:
+    """OSQP's "unsolved" and "solved inaccurate" contain "solved": neither is an answer, in
+    the compiled tick's test of the C status nor in the workspace's."""
+    from safe_manip import fused
+
+    text = np.zeros(32, dtype=np.uint8)
+    text[: len(status)] = np.frombuffer(status.encode(), dtype=np.uint8)
+    assert fused._is(text, fused._SOLVED) is answer
+    workspace = OsqpWorkspace()
+    tick = _goal_b_ticks()[700]
+    outcome = workspace._conclude(tick, status, 1, np.zeros(N_VARS), 0.0)
+    assert (outcome.status is not SolveStatus.FAILED) is answer
+    if not answer:
+        assert outcome.message == f"osqp status: {status}"

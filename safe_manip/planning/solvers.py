@@ -416,7 +416,7 @@ class OsqpWorkspace:
         self, tick: TickQP, status: str, polish: int, x: Any, elapsed: float
     ) -> SolveOutcome:
         """The outcome of a solve that returned: its status, polishing, the verified answer."""
-        if "solved" not in status or "inaccurate" in status:
+        if status != "solved":  # (not "solved inaccurate", nor "unsolved")
             return _finish(tick, None, elapsed, f"osqp status: {status}")
         outcome = _finish(tick, np.asarray(x, dtype=float) / self._scale, elapsed, "")
         self.polished = polish == 1
