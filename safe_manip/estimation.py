@@ -114,6 +114,11 @@ class StiffnessEstimator(abc.ABC):
         """Whether :attr:`stiffness` is a settled estimate of the local K (worth classifying)."""
         return self.ready
 
+    def settle_at_goal(self) -> bool:
+        """Called on each tick the controller finds itself at the goal: whether to hold there
+        and excite a while longer before the goal is declared reached (default: no)."""
+        return False
+
     def excitation_twist(self, limit_gap: float) -> np.ndarray:
         """Excitation to superpose this tick (6,), given the margin h(w_e) [N] (default none)."""
         return np.zeros(6)

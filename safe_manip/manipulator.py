@@ -241,6 +241,7 @@ class SafeManipulator:
         self.atlas = StiffnessAtlas()
         self._classify_every = max(1, round(self.config.estimator.classify_period / self.config.dt))
         self._ticks = 0
+        self._settling = False  # holding at the goal for the estimator (settle_at_goal)
         self.alpha = DEFAULT_ALPHA  #: α̂ [m/rad] of the last tick (weighs the objective)
         self._psd_cache: tuple[np.ndarray, np.ndarray] | None = None
         v, w = self.config.planning.max_linear_speed, self.config.planning.max_angular_speed
@@ -408,9 +409,16 @@ class SafeManipulator:
         if probe is not None:
             return probe
         request = self._identify(tick)  # K̂, α̂ and the atlas (Algorithm 2) from this tick
-        if (
-            tick.info["task_error"] < self.config.planning.goal_tolerance
-        ):  # the goal, within the limit
+        at_goal = tick.info["task_error"] < self.config.planning.goal_tolerance
+        if at_goal or self._settling:  # the goal, within the limit (or near it, settling)
+            # The estimator may ask to hold at the goal and excite first, K̂ settling there;
+            # the excitation may take the pose off the tolerance meanwhile: still settling
+            # until back at the goal.
+            self._settling = self.estimator.settle_at_goal() or not at_goal
+            if self._settling:
+                tick.exploring = True
+                return self._execute(tick, request, self.planner.plan(request))
+        if at_goal:
             return self._hold(
                 Status.GOAL_REACHED, "", tick.K, wrench=tick.w_plan.copy(), **tick.info
             )

@@ -278,6 +278,36 @@ class TrackingEstimator(IncrementEstimator):
         self._residual_axes = np.zeros(6)  # running mean square of each output's residual
         self._estimates: deque[np.ndarray] = deque(maxlen=DRIFT_TICKS // 10 + 1)
         self._band = np.ones(6)
+        self._ready_band = np.inf  # the band's widest axis when K̂ was first ready
+        self._goal_ticks = 0  # ticks spent settling at the goal
+        self._settle_band = np.inf  # the band's widest axis DRIFT_TICKS of settling ago
+        self._settling = False
+
+    def settle_at_goal(self) -> bool:
+        """At the goal, hold and excite until the band's widest axis is back to what it was
+        when K̂ was first ready (the estimate the motion started from), while that narrows it
+        (by something over every :data:`DRIFT_TICKS`) and for at most ``estimator.settle``
+        seconds: K there no longer changes along a path, and K̂ converges on it once the data
+        from the motion (which informed it mostly along the path) are forgotten. Meanwhile K̂
+        is not :attr:`settled` (it is between the K̂ of the path and the K at the goal: the
+        atlas would found a spurious region on it)."""
+        widest = float(np.max(self._band))
+        if self._goal_ticks % DRIFT_TICKS == 0:
+            if widest >= self._settle_band:  # no narrower than DRIFT_TICKS ago: no progress
+                self._goal_ticks = self._settle
+            self._settle_band = widest
+        self._settling = (
+            self.ready
+            and not self.exploring
+            and self._goal_ticks < self._settle
+            and widest > self._ready_band
+        )
+        self._goal_ticks += int(self._settling)
+        return self._settling
+
+    @property
+    def settled(self) -> bool:
+        return super().settled and not self._settling
 
     @property
     def uncertainty(self) -> float:
@@ -357,6 +387,8 @@ class TrackingEstimator(IncrementEstimator):
             self._fit(pose_filtered, wrench, path_filtered)
         self._K = self._estimate()
         self._update_band()
+        if self.ready and not np.isfinite(self._ready_band):
+            self._ready_band = float(np.max(self._band))
 
     def _fit(self, pose_filtered: np.ndarray, wrench: np.ndarray, path_filtered: float) -> None:
         old_pose, old_wrench, old_path = self._history[0]

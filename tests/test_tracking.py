@@ -259,15 +259,16 @@ def _missed(reason: str) -> pytest.MarkDecorator:
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param("triangle_goal_a", marks=_missed("median 26 % while moving, 25 % at the end")),
-        pytest.param("membrane", marks=_missed("38 % at the end (13 % while moving is met)")),
+        pytest.param(
+            "triangle_goal_a",
+            marks=_missed("median 26 % while moving (5 % at the end, after the settle, is met)"),
+        ),
+        "membrane",  # 38 % at the end before the end-of-run settle
         "line_spring",  # 10.6 % at the end before the conservative part
         "flexible_hinge",
         pytest.param("regions", marks=pytest.mark.slow),
         pytest.param("panda_hinge", marks=pytest.mark.slow),
-        pytest.param(
-            "ur5_membrane", marks=[pytest.mark.slow, _missed("38 % at the end, as the membrane")]
-        ),
+        pytest.param("ur5_membrane", marks=pytest.mark.slow),
     ],
 )
 def test_issue_targets_while_moving_and_at_the_end(name):
@@ -304,7 +305,13 @@ def test_issue_target_alpha_within_10_percent_at_every_settled_tick(name):
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param("triangle_goal_a", marks=_missed("membrane, unknown")),
+        pytest.param(
+            "triangle_goal_a",
+            marks=_missed(
+                "membrane, unknown, flexible_hinge: the last from the settled K̂ at the goal; "
+                "the atlas fed the exact K at the same poses opens two (k_θz triples)"
+            ),
+        ),
         pytest.param("triangle_goal_b", marks=_missed("membrane, unknown, unknown")),
     ],
 )
@@ -321,3 +328,40 @@ def test_regions_are_found_once_each():
         "membrane",
         "flexible_hinge",
     ]
+
+
+# ---------------------------------------------------------------- the settle at the goal
+
+
+def test_rls_never_settles_at_the_goal():
+    config = sm.load_problem("problems/triangle_goal_a.toml").controller
+    assert not RecursiveLeastSquares(config).settle_at_goal()
+
+
+def test_the_settle_at_the_goal_is_bounded():
+    """Held in place with a band wider than when K̂ was first ready, the tracker asks to settle
+    for at most ``estimator.settle`` of its calls, however long the band stays wide."""
+    config = sm.load_problem("problems/triangle_goal_a.toml").controller
+    estimator = TrackingEstimator(config)
+    _drive(estimator, config)
+    estimator._ready_band = 0.0  # the band never narrows to it: only the bound ends the settle
+    calls = [estimator.settle_at_goal() for _ in range(3 * estimator._settle)]
+    assert 0 < sum(calls) <= estimator._settle
+    assert not calls[-1]
+    assert estimator.settled or not estimator.ready
+
+
+def test_triangle_a_settles_at_the_goal_then_reaches_it():
+    """The run arrives with K̂ lagging the K at the goal (> 20 %), holds there exciting (status
+    exploring, K̂ not classified) and declares the goal reached with K̂ within 10 %; the
+    settle's ticks are not counted as motion towards the goal."""
+    run = _run("triangle_goal_a")
+    status = np.asarray(run["episode"].status)
+    settling = np.flatnonzero(status == sm.Status.EXPLORING.value)
+    assert settling.size > 0
+    first = settling[0]
+    assert set(status[first:-1]) == {sm.Status.EXPLORING.value}
+    assert status[-1] == sm.Status.GOAL_REACHED.value
+    assert run["errors"][first] > 0.2
+    assert run["errors"][-1] <= 0.10
+    assert not run["moving"][first:].any()

@@ -205,6 +205,9 @@ class WrappedEstimator(StiffnessEstimator):
     def settled(self) -> bool:
         return self.inner.settled
 
+    def settle_at_goal(self) -> bool:
+        return self.inner.settle_at_goal()
+
     def probe_twist(self, pose: pin.SE3, wrench: np.ndarray) -> np.ndarray:
         return self.inner.probe_twist(pose, wrench)
 
