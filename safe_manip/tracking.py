@@ -75,6 +75,27 @@ memory 60 amplitudes to ∞) gets triangle A below 24 % while moving or α̂ wit
 snap-in, 3 ms after the true K stepped, before the filtered readings can show it; elsewhere α̂
 is within 13 %.
 
+**The end of a run** (:meth:`TrackingEstimator.settle_at_goal`). K̂ arrives at the goal lagging
+the K there by what the motion could not teach it (triangle A 25 %, the membrane 38 %: the
+rotational block), and it stays there while the robot would hold still. So at the goal the
+tracker asks the controller to hold and excite (status ``exploring``, K̂ not :attr:`settled`, so
+the atlas does not classify the transition) until the band's widest axis is back to what it was
+when K̂ was first ready — the estimate the motion started from — as long as that narrows it
+(something every :data:`DRIFT_TICKS`) and for at most ``estimator.settle``: K no longer changes
+along a path there, and the excitation in place re-identifies the rotational block once the data
+of the motion are forgotten (triangle A 25 → 5 % in 0.6 s, the membrane 38 → 6 % in 0.8 s; the
+line spring's band does not narrow at rest, its error wanders between 5 and 11 % there, so it
+stops after DRIFT_TICKS at 8 %). RLS never settles (the base class' default).
+
+Two things that did not help (measured, not kept): slowing the nominal motion while the band is
+wide (speed = 0.25 / the widest axis, within ``explore_speed``… 1) takes triangle A to 17 %
+while moving and 11 % at the end, but ``regions.toml`` (goal reached at 4.70 of its 5 s) then
+stops short; and the atlas founding regions only from a K̂ whose widest band axis is within Eq.
+14's γ opens no region on triangle A and loses ``regions.toml``'s spring and membrane (its band
+is 0.5–4 there while K̂ is 4 % off). The atlas fed the *exact* K at the same poses opens two
+regions on triangle A and three on the membrane: a region whose K triples along the path is not
+one region to Eq. 14 with a running mean, whatever the estimator.
+
 **Uncertainty.** :attr:`TrackingEstimator.uncertainty_band` b (6,) bounds the per-axis relative
 error e_j = ‖D(K̂ − K)D e_j‖ / ‖DKD‖_F (:func:`axis_errors`, D of
 :func:`~safe_manip.estimation.stiffness_error`, with α̂ for α): the column of the D-scaled K that
