@@ -307,9 +307,11 @@ def test_the_native_workspace_is_the_python_workspace() -> None:
 
 
 def test_the_native_workspace_retries_cold_as_the_python_one() -> None:
-    """With too few iterations for some warm starts (max_iter 200), the failed and unpolished
-    solves are retried cold, set up afresh — with the same outcomes and messages."""
-    _, retries, messages = _same_outcomes(_goal_b_ticks()[:1500], {"max_iter": 200})
+    """With too few iterations for some warm starts (max_iter 200, OSQP's own ρ schedule, with
+    which the cold solves converge within it), the failed and unpolished solves are retried
+    cold, set up afresh — with the same outcomes and messages."""
+    options = {"max_iter": 200, "rho": 0.1, "adaptive_rho_interval": 50}
+    _, retries, messages = _same_outcomes(_goal_b_ticks()[:1500], options)
     assert retries > 20
     assert any(m.startswith("warm start failed") for m in messages)
 

@@ -46,15 +46,26 @@ FEASIBILITY_TOL = 1e-6
 #: top of it the equilibration of the trust-region and limit rows (entries ~K̂·dt) slowed ADMM
 #: at the limit's degenerate active set. Measured on 2000 goal-B replay ticks against DAQP:
 #: scaling 10 (OSQP's default) with 1e-5: 8 failed solves, 4 answers off by > 1e-6, ~4.3× the
-#: time; scaling 0 with 1e-6: none failed, none off by > 1e-6, every answer polished.
+#: time; scaling 0 with 1e-6: none failed, none off by > 1e-6, every answer polished. ADMM's
+#: step ρ starts at 1 rather than 0.1 and adapts every 200 iterations rather than every 50
+#: (OSQP's defaults): on goal B's 3,728 warm-started tick QPs OSQP's own time falls from a
+#: median 140 to 95 µs (p95 299 → 163); in the closed loop of every shipped problem the
+#: trajectories are bit for bit the same (the polish solves the same active sets exactly); in the
+#: 1000-trial campaign the solves that fail (the tick holds still) fall from 11,363 to 5,449
+#: ticks (DAQP's exact solve: 5,367), and the largest wrench is DAQP's 0.980 w_max (trial 223)
+#: rather than 0.9797; every other summary figure is unchanged.
 OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-6,
     "eps_rel": 1e-6,
     "scaling": 0,
     "polishing": True,
     "max_iter": 4000,
+    "rho": 1.0,
+    "adaptive_rho_interval": 200,
     "verbose": False,
 }
+#: The warm-started workspace's ρ schedule (not the reference path's cold solves).
+_WARM_ONLY = ("rho", "adaptive_rho_interval")
 
 #: Per-backend settings for the reference path (anything not named: the backend's defaults).
 REFERENCE_SETTINGS: dict[str, dict[str, Any]] = {
@@ -63,7 +74,7 @@ REFERENCE_SETTINGS: dict[str, dict[str, Any]] = {
     # committed goal-B ticks stays unpolished, 6.5e-4 m/s off; at 1e-8 all agree with DAQP to
     # 1e-12 but one that runs out of iterations).
     "osqp": {
-        **{k: v for k, v in OSQP_SETTINGS.items() if k != "verbose"},
+        **{k: v for k, v in OSQP_SETTINGS.items() if k != "verbose" and k not in _WARM_ONLY},
         "eps_abs": 1e-8,
         "eps_rel": 1e-8,
         "max_iter": 50000,
