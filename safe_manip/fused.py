@@ -106,6 +106,10 @@ _SQRT8 = math.sqrt(8.0)
 
 #: The ring buffers' arrays (``R_*``), one 2-D float array each.
 Rings = tuple[np.ndarray, ...]
+#: The state's arrays as the kernels take them (:attr:`FusedState.arrays`).
+_Arrays = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Rings, np.ndarray, np.ndarray
+]
 
 # ---------------------------------------------------------------------------- the state's slots
 
@@ -1768,24 +1772,11 @@ class FusedState:
         self.sums = np.zeros((len(_MA_RINGS), 6))
         self.rls_loaded = False  #: whether the arrays hold an RLS estimator's state
         self.probe_loaded = False  #: whether they hold a running probe's (ProbeEstimator)
-
-    @property
-    def arrays(
-        self,
-    ) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Rings, np.ndarray, np.ndarray
-    ]:
-        """(F, ints, vecs, mats, poses, rings, meta, sums), as :func:`measure` takes them."""
-        return (
-            self.F,
-            self.ints,
-            self.vecs,
-            self.mats,
-            self.poses,
-            self.rings,
-            self.meta,
-            self.sums,
-        )
+        #: (F, ints, vecs, mats, poses, rings, meta, sums), as :func:`measure` takes them (the
+        #: arrays are written in place, never replaced)
+        self.arrays: _Arrays = (
+            self.F, self.ints, self.vecs, self.mats, self.poses, self.rings, self.meta, self.sums
+        )  # fmt: skip
 
     # The readable parts' private state is read and written here, and only here: the two
     # descriptions of one state, kept next to each other (tests/test_fused.py checks the round
@@ -2212,19 +2203,19 @@ class FusedTick:
         the energy, the bound, α̂, K̂ and the estimator's counters."""
         m, F, ints = self.manip, self.state.F, self.state.ints
         est = self._inner
-        m.energy.energy = float(F[F_ENERGY])
-        m.bound.value = float(F[F_VALUE])
-        m.alpha = float(F[F_ALPHA])
+        m.energy.energy = F.item(F_ENERGY)
+        m.bound.value = F.item(F_VALUE)
+        m.alpha = F.item(F_ALPHA)
         if self.state.probe_loaded:  # its progress
-            est._axis = int(ints[I_PROBE_AXIS])
+            est._axis = ints.item(I_PROBE_AXIS)
         if not self.state.rls_loaded:  # a probe's K̂ is fixed; no RLS state before its first update
             return
         est._K = K
-        est._updates = int(ints[I_UPDATES])
-        est._explore_until = int(ints[I_EXPLORE_UNTIL])
-        est._residual = float(F[F_RESIDUAL])
-        est.changes = int(ints[I_CHANGES])
-        est._excitation_level = float(F[F_EXC_LEVEL])
+        est._updates = ints.item(I_UPDATES)
+        est._explore_until = ints.item(I_EXPLORE_UNTIL)
+        est._residual = F.item(F_RESIDUAL)
+        est.changes = ints.item(I_CHANGES)
+        est._excitation_level = F.item(F_EXC_LEVEL)
 
     def store(self) -> None:
         """Hand the state back to the readable parts."""
@@ -2245,11 +2236,11 @@ class FusedTick:
         n = self._n
         if not (
             type(q) is np.ndarray
-            and q.dtype == np.float64
+            and q.dtype is _FLOAT64
             and q.shape == (n,)
             and q.flags.c_contiguous
             and type(wrench) is np.ndarray
-            and wrench.dtype == np.float64
+            and wrench.dtype is _FLOAT64
             and wrench.shape == (6,)
             and wrench.flags.c_contiguous
         ):
@@ -2490,14 +2481,14 @@ class FusedTick:
             pose = pose or pin.SE3(R.copy(), p.copy())
             m.atlas.update(pose, K, w_plan.copy())
         region = m.atlas.active
-        w_max = self.constants[C_W_MAX]
+        w_max = self.constants.item(C_W_MAX)
         return _Context(
             K,
             w_plan,
             region.constraint if region is not None else None,
             float(alpha),
-            float(s.F[F_READING_NORM] / w_max),
-            float(s.F[F_VALUE] / w_max),
+            s.F.item(F_READING_NORM) / w_max,
+            s.F.item(F_VALUE) / w_max,
             float(task_error),
         )
 
@@ -2770,6 +2761,7 @@ _STATUSES = {
 }
 
 _NAN7 = np.full(N_VARS, np.nan)  # (writeable: a read-only array is another numba type)
+_FLOAT64 = np.dtype(np.float64)  # (numpy's built-in dtypes are singletons: an identity test)
 
 
 def _osqp_outcome_message(
