@@ -77,6 +77,7 @@ from .manipulator import (
     MAX_SPIKE_TICKS,
     RECOVERY_TOL,
     SPIKE_MOMENT_ARM,
+    BadMeasurementError,
     SafeManipulator,
     Status,
     StepResult,
@@ -216,6 +217,9 @@ N_PARAMS = 51
 
 # What advance() found.
 ADVANCE_OK, ADVANCE_READABLE, ADVANCE_GOAL = 0, 1, 2
+# ... or a reading the controller cannot use (the tick holds still; the bound and the monitor
+# moved on without it): not finite or out of the sensor's range, or an isolated spike.
+ADVANCE_BAD_READING, ADVANCE_SPIKE = 3, 4
 # Flags advance() returns (``flags`` array).
 G_CLASSIFY, G_TRAIL, G_EXPLORING, G_STALE = range(4)
 
@@ -643,6 +647,35 @@ def _excitation(
 
 
 @njit(cache=True)
+def _move_on_blind(
+    R: np.ndarray,
+    p: np.ndarray,
+    F: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    c: np.ndarray,
+) -> None:
+    """The wrench bound and the monitor on a tick without a usable reading
+    (``WrenchBound.update`` and ``AssumptionMonitor.update`` with ``None``): the bound
+    propagated along the motion, the monitor's path extended; nothing else moves."""
+    R_b, p_b = _pose(poses, P_BOUND)
+    motion = _small_motion(R, p, R_b, p_b)
+    motion_m = (
+        motion if _same_pose(poses, P_MONITOR, P_BOUND) else _relative(R, p, poses, P_MONITOR)
+    )
+    length = c[C_LENGTH]
+    F[F_VALUE] += c[C_KBAR] * (_motion_norm(motion, length) + c[C_ENV_SPEED] * c[C_DT])
+    F[F_FRESH] = np.inf
+    F[F_BOUND_SEEN] = F[F_VALUE]
+    _push(rings[R_BOUND_POSES], meta, R_BOUND_POSES, np.concatenate((R.ravel(), p)))
+    _set_pose(poses, P_BOUND, R, p)
+    F[F_PATH] += _motion_norm(motion_m, length)
+    _set_pose(poses, P_MONITOR, R, p)
+    _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([F[F_PATH]]))
+
+
+@njit(cache=True)
 def measure(
     q: np.ndarray,
     R: np.ndarray,
@@ -662,7 +695,9 @@ def measure(
     flags: np.ndarray,
 ) -> tuple[int, float]:
     """The tick's measurements, up to and with the estimator's update — or
-    ``ADVANCE_READABLE`` with nothing changed (the tick belongs to the readable path).
+    ``ADVANCE_READABLE`` with nothing changed (the tick belongs to the readable path), or
+    ``ADVANCE_BAD_READING`` / ``ADVANCE_SPIKE`` with only the bound and the monitor moved on
+    (the tick holds still).
 
     The measurement checks, the spike guard, the wrench bound and the assumption monitor, the
     energy, the lag compensation (with ``K_lag``, the K̂ the controller saw before this tick's
@@ -689,11 +724,17 @@ def measure(
     for i in range(n):
         if not abs(q[i]) <= c[C_MAX_ANGLE]:
             return ADVANCE_READABLE, 0.0
+    bad = ADVANCE_OK
     for i in range(6):
         if not abs(wrench[i]) <= c[C_RANGE]:
-            return ADVANCE_READABLE, 0.0
-    if _spike(wrench, F, ints, vecs, c):
-        return ADVANCE_READABLE, 0.0
+            bad = ADVANCE_BAD_READING
+    if bad == ADVANCE_OK and _spike(wrench, F, ints, vecs, c):
+        bad = ADVANCE_SPIKE
+        ints[I_REJECTED] += 1
+    if bad != ADVANCE_OK:  # SafeManipulator._measure without a reading, then its hold
+        _move_on_blind(R, p, F, poses, rings, meta, c)
+        F[F_READING_NORM] = np.nan
+        return bad, 0.0
     failed = ints[I_FAILED] == 1
     stale = ints[I_HAS_READING] == 1
     for i in range(6):
@@ -995,8 +1036,8 @@ def advance(
         out,
         flags,
     )
-    if code == ADVANCE_READABLE:
-        return ADVANCE_READABLE, 0.0, 0.0, 0.0, 0.0, 0, np.zeros(0)
+    if code != ADVANCE_OK:
+        return code, 0.0, 0.0, 0.0, 0.0, 0, np.zeros(0)
     return plan(q, R, p, J, mats[M_K], budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags)
 
 
@@ -2291,6 +2332,8 @@ class FusedTick:
             if code == ADVANCE_READABLE:
                 self.store()
                 return None
+            if code >= ADVANCE_BAD_READING:
+                return self._bad_reading(code, wrench, s.mats[M_K].copy())
             K = s.mats[M_K].copy()
             self._publish(K)
             w_plan = out[5].copy()
@@ -2323,6 +2366,8 @@ class FusedTick:
             if code == ADVANCE_READABLE:
                 self.store()
                 return None
+            if code >= ADVANCE_BAD_READING:
+                return self._bad_reading(code, wrench, s.mats[M_K].copy())
             K = s.mats[M_K].copy()
             self._publish(K)
             w_plan = out[5].copy()
@@ -2341,6 +2386,8 @@ class FusedTick:
             if answer[0] == ADVANCE_READABLE:
                 self.store()
                 return None
+            if answer[0] >= ADVANCE_BAD_READING:
+                return self._bad_reading(answer[0], wrench, s.mats[M_K].copy())
             K = s.mats[M_K].copy()
             self._publish(K)
         else:  # K̂ as the wrappers show it, before and after the update (as the readable tick)
@@ -2354,6 +2401,8 @@ class FusedTick:
             if code == ADVANCE_READABLE:
                 self.store()
                 return None
+            if code >= ADVANCE_BAD_READING:
+                return self._bad_reading(code, wrench, K_lag)
             self._publish(s.mats[M_K].copy())
             if warm:  # the readable tick calls the wrappers' update() only once it is ready
                 for layer in self._layers:
@@ -2589,6 +2638,8 @@ class FusedTick:
         if code == ADVANCE_READABLE:
             self.store()
             return None
+        if code >= ADVANCE_BAD_READING:
+            return self._bad_reading(code, wrench, K)
         lag_check(
             q,
             J,
@@ -2618,6 +2669,41 @@ class FusedTick:
             wrench_bound=s.F[F_VALUE] / w_max,
         )
 
+    def _bad_reading(self, code: int, wrench: np.ndarray, K: np.ndarray) -> StepResult:
+        """A tick whose reading :func:`measure` could not use (the bound and the monitor moved
+        on without it): hold still, with SafeManipulator._measure's message (or raise it, with
+        ``guard.raise_on_bad_input``). ``K``: K̂ as the tick read it."""
+        m, s = self.manip, self.state
+        guard = m.config.guard
+        if code == ADVANCE_SPIKE:
+            last = s.vecs[V_LAST_WRENCH]
+            force = float(np.linalg.norm(wrench[:3] - last[:3]))
+            moment = float(np.linalg.norm(wrench[3:] - last[3:]))
+            message = (
+                f"`wrench` jumped by {force:.3g} N, {moment:.3g} N·m in one tick "
+                f"(limit {guard.max_wrench_jump:g} N): a spike, holding still"
+            )
+        else:
+            message = (
+                f"`wrench` is not a finite (6,) vector within the sensor range "
+                f"±{guard.sensor_range:g}: holding still"
+            )
+        self._publish(s.mats[M_K].copy())
+        if guard.raise_on_bad_input:
+            raise BadMeasurementError(message)
+        self._commit_still()
+        return _FusedResult(
+            np.zeros(self._n),
+            np.zeros(6),
+            Status.HOLD_BAD_MEASUREMENT,
+            np.zeros(6),
+            K,
+            alpha=m.alpha,
+            wrench_ratio=np.nan,
+            wrench_bound=s.F.item(F_VALUE) / self.constants.item(C_W_MAX),
+            message=message,
+        )
+
     def _hold_failed(
         self, q: np.ndarray, R: np.ndarray, p: np.ndarray, wrench: np.ndarray
     ) -> StepResult | None:
@@ -2629,6 +2715,8 @@ class FusedTick:
         if code == ADVANCE_READABLE:
             self.store()
             return None
+        if code >= ADVANCE_BAD_READING:
+            return self._bad_reading(code, wrench, K)
         self._publish(K)
         self._commit_still()
         w_max = c[C_W_MAX]
@@ -2662,6 +2750,8 @@ class FusedTick:
         if code == ADVANCE_READABLE:
             self.store()
             return None
+        if code >= ADVANCE_BAD_READING:
+            return self._bad_reading(code, wrench, K)
         task_error = probe(
             q,
             R,

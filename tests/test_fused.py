@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 import safe_manip as sm
 from safe_manip import fused, kernels
+from safe_manip.manipulator import BadMeasurementError
 from safe_manip.planning import daqp_native, osqp_native
 from safe_manip.validation.campaign import (
     BlindStiffnessEstimator,
@@ -338,29 +339,63 @@ def test_replacing_a_part_hands_over_to_the_readable_tick() -> None:
     assert not fast.fused.active
 
 
-def test_a_spike_hands_the_tick_to_the_readable_path_and_back() -> None:
+@pytest.mark.parametrize("estimator", ["rls", "probe"])
+def test_spikes_and_bad_readings_hold_still_on_the_fused_path(estimator: str) -> None:
+    """Spiking readings, a NaN and an out-of-range reading — during the lag check, the probe or
+    the warm-up and while moving — hold the tick still on the fused path, the bound and the
+    monitor moving on without them, exactly as the readable tick does (status, q̇, message,
+    bound); the tick after one carries on fused."""
     path = next(p for p in PROBLEMS if p.stem == "membrane")
     problem = sm.load_problem(path)
+    if estimator == "probe":
+        problem = _probing(problem)
     episode = _recording(path, "daqp")
     fast = _controller(problem, "daqp", fused_tick=True)
     slow = _controller(problem, "daqp", fused_tick=False)
-    spikes = {2000: 50.0, 2001: 50.0, 2600: np.nan}  # two spiking readings, one NaN
-    handed = []
+    bad = {100: 50.0, 900: np.nan, 2000: 50.0, 2001: 50.0, 2600: np.nan, 3000: 1e9}
+    handed, held = [], 0
     for k in range(len(episode)):
         wrench = episode.wrench[k].copy()
-        if k in spikes:
-            wrench[0] += spikes[k]
+        if k in bad:
+            wrench[0] += bad[k]
         before = fast.fused.active
         a = fast.step(episode.q[k], wrench)
         b = slow.step(episode.q[k], wrench)
         if before and not fast.fused.active:
             handed.append(k)
+        if b.status is sm.Status.HOLD_BAD_MEASUREMENT:
+            held += 1
+            assert fast.fused.active, k
         assert a.status == b.status, k
         assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
         assert a.message == b.message, k
-    check = fast.lag_check  # (its verdict's tick and its last run readable too)
-    assert handed == [check._hold, check._hold + check._move + check._settle + 1, 2000, 2600]
-    assert fast.fused.active  # and taken back over afterwards
+        # (the bound: the same arithmetic in another order, ~1e-12 apart after 3000 ticks)
+        assert a.wrench_bound == pytest.approx(b.wrench_bound, rel=1e-9), k
+    assert held == len(bad)
+    # Handed over: the lag check's verdict and its last tick (one later for the bad reading
+    # held during it), and the probe's last (its fit) — no bad reading.
+    check = fast.lag_check
+    verdict = check._hold + 1
+    assert handed[:2] == [verdict, verdict + check._move + check._settle + 1], handed
+    assert len(handed) == (3 if estimator == "probe" else 2), handed
+    assert fast.fused.active
+    fast.fused.store()  # (the monitor's path lives in the arrays while fused)
+    assert fast.monitor._path == pytest.approx(slow.monitor._path, rel=1e-9)
+
+
+def test_a_bad_reading_raises_on_the_fused_path_when_asked() -> None:
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    problem = sm.load_problem(path)
+    problem = problem.replace(
+        controller=problem.controller.replace(guard={"raise_on_bad_input": True})
+    )
+    episode = _recording(path, "daqp")
+    fast = _controller(problem, "daqp", fused_tick=True)
+    for k in range(2000):
+        fast.step(episode.q[k], episode.wrench[k])
+    assert fast.fused.active
+    with pytest.raises(BadMeasurementError, match="not a finite"):
+        fast.step(episode.q[2000], np.full(6, np.nan))
 
 
 @pytest.mark.parametrize(
