@@ -2309,25 +2309,9 @@ class FusedTick:
         if s.probe_loaded:
             return self._probe(q, R, p, J, wrench, qdot)
         warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
-        if warm and not self._layers and self._native is not None:  # one compiled call
-            code, done, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds = (
-                advance_daqp(
-                    daqp_native.ADDRESS,
-                    q,
-                    R,
-                    p,
-                    J,
-                    wrench,
-                    *s.arrays,
-                    c,
-                    self._qp,
-                    self._arm_rows,
-                    out,
-                    flags,
-                    qdot,
-                    self._notes,
-                    self._native,
-                )
+        if warm and not self._layers and (self._native is not None or self._osqp is not None):
+            code, done, alpha, task_error, limit_value, flat, slack, message, seconds = (
+                self._one_call(q, R, p, J, wrench, qdot)
             )
             if code == ADVANCE_READABLE:
                 self.store()
@@ -2341,45 +2325,6 @@ class FusedTick:
             if code == ADVANCE_GOAL:
                 return self._goal(context)
             tick = _LazyTick(flat, n, out[6].copy(), w_plan, alpha, limit_value, self._qp)
-            message = f"daqp exit flag {flag}" if flag < 1 else ""
-            return self._conclude(done, slack, True, message, qdot, tick, seconds, context)
-        if warm and not self._layers and self._osqp is not None:  # one compiled call
-            solver, fill = self._osqp_buffers()
-            code, done, budget, alpha, task_error, limit_value, k, flat, slack = advance_osqp(
-                q,
-                R,
-                p,
-                J,
-                wrench,
-                *s.arrays,
-                c,
-                self._qp,
-                self._arm_rows,
-                out,
-                flags,
-                qdot,
-                self._notes,
-                solver,
-                fill,
-                self._osqp_report,
-            )
-            if code == ADVANCE_READABLE:
-                self.store()
-                return None
-            if code >= ADVANCE_BAD_READING:
-                return self._bad_reading(code, wrench, s.mats[M_K].copy())
-            K = s.mats[M_K].copy()
-            self._publish(K)
-            w_plan = out[5].copy()
-            context = self._context(R, p, K, w_plan, alpha, task_error)
-            if code == ADVANCE_GOAL:
-                return self._goal(context)
-            tick = _LazyTick(flat, n, out[6].copy(), w_plan, alpha, limit_value, self._qp)
-            report = self._osqp_report
-            if report[O_POLISHED] >= 0.0:
-                self._osqp.polished = bool(report[O_POLISHED])
-            message = self._osqp_message()
-            seconds = float(report[O_SECONDS])
             return self._conclude(done, slack, True, message, qdot, tick, seconds, context)
         if warm and not self._layers:
             answer = advance(q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, out, flags)
@@ -2462,6 +2407,41 @@ class FusedTick:
             self._notes,
         )
         return self._conclude(done, slack, raw, message, qdot, tick, solve_time, context)
+
+    def _one_call(
+        self,
+        q: np.ndarray,
+        R: np.ndarray,
+        p: np.ndarray,
+        J: np.ndarray,
+        wrench: np.ndarray,
+        qdot: np.ndarray,
+    ) -> tuple[int, int, float, float, float, np.ndarray, float, str, float]:
+        """The tick after the kinematics as one compiled call, with DAQP's C solve
+        (:func:`advance_daqp`) or the OSQP workspace's (:func:`advance_osqp`): (advance's code,
+        finish's code, α̂, task error, limit value, flat, slack, the solver's message, its own
+        time [s]); the last two only with ``ADVANCE_OK``."""
+        s, c = self.state, self.constants
+        head = (q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, self._out)
+        tail = (self._flags, qdot, self._notes)
+        if self._native is not None:
+            code, done, _, alpha, task_error, limit_value, _, flat, slack, flag, seconds = (
+                advance_daqp(daqp_native.ADDRESS, *head, *tail, self._native)
+            )
+            message = f"daqp exit flag {flag}" if flag < 1 else ""
+            return code, done, alpha, task_error, limit_value, flat, slack, message, seconds
+        assert self._osqp is not None
+        solver, fill = self._osqp_buffers()
+        code, done, _, alpha, task_error, limit_value, _, flat, slack = advance_osqp(
+            *head, *tail, solver, fill, self._osqp_report
+        )
+        if code != ADVANCE_OK:
+            return code, done, alpha, task_error, limit_value, flat, slack, "", 0.0
+        report = self._osqp_report
+        if report[O_POLISHED] >= 0.0:
+            self._osqp.polished = bool(report[O_POLISHED])
+        message, seconds = self._osqp_message(), float(report[O_SECONDS])
+        return code, done, alpha, task_error, limit_value, flat, slack, message, seconds
 
     def _osqp_buffers(self) -> tuple[tuple[Any, ...], tuple[np.ndarray, ...]]:
         """The OSQP workspace's arrays for :func:`advance_osqp` (its patterns shaped for this
