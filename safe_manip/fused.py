@@ -27,24 +27,29 @@ the workspace's fill, update, warm solve and cold retry inside the kernel.
 
 While the estimate warms up (excitation in place) the tick is :func:`measure` then
 :func:`warm_up`; during the start-up lag check, :func:`measure` (no estimator update) then
-:func:`lag_check` — but the check's verdict and its last tick, which run readable. An
-estimator wrapped by pass-through wrappers (the campaign's wrong estimates) runs
-:func:`measure` and :func:`plan` apart, so that the wrapper's K̂ is read before and after the
-update, where the readable tick reads it.
+:func:`lag_check` — but the check's verdict and its last tick, which run readable; during the
+paper's probe, :func:`measure` then :func:`probe` — but its first tick and its last (the fit of
+K̂), readable; once an assumption has failed, :func:`measure` (the bound distrusted) and a hold —
+but the ticks whose bound asks for the way out. A reading the controller cannot use (a spike,
+not finite, out of the sensor's range) is held still by :func:`measure` itself, the bound and
+the monitor moving on without it. An estimator wrapped by pass-through wrappers (the
+campaign's wrong estimates) runs :func:`measure` and :func:`plan` apart, so that the wrapper's
+K̂ is read before and after the update, where the readable tick reads it.
 
 **One state, two paths.** The readable parts stay the reference, and the path for everything
-else: a tick that leaves the steady state (a bad or spiking measurement, a contradicted
-assumption, a bound that asks for the way out) is detected by :func:`measure` *before it
-changes anything*, the arrays are written back into the readable parts (:meth:`FusedTick.store`)
-and the readable tick runs; the fused path takes over again (:meth:`FusedTick.load`) once the
-controller is back in its steady state (not retracing, no assumption contradicted). Meanwhile
-the readable parts' public state — the energy, the bound, α̂, K̂, the estimator's counters and
-uncertainty — is kept current. ``tests/test_fused.py`` runs both paths over recorded runs of
-every shipped problem and checks that they command the same q̇ with the same status.
+else: a tick that leaves the steady state (joint angles out of range, an assumption found
+contradicted this tick, a bound that asks for the way out) is detected by :func:`measure`
+*before it changes anything*, the arrays are written back into the readable parts
+(:meth:`FusedTick.store`) and the readable tick runs; the fused path takes over again
+(:meth:`FusedTick.load`) once the controller is back in its steady state (not retracing).
+Meanwhile the readable parts' public state — the energy, the bound, α̂, K̂, the estimator's
+counters and uncertainty — is kept current. ``tests/test_fused.py`` runs both paths over
+recorded runs of every shipped problem and checks that they command the same q̇ with the same
+status.
 
 **What is fused.** The QP planner with its default parts (``planning.compiled``), the RLS
 estimator (projection ``"none"``) with the multisine excitation or none — or the paper's probe
-estimator once its probe is done (K̂ fixed: no update, no excitation) —, either possibly inside
+estimator (its probe, then K̂ fixed: no update, no excitation) —, either possibly inside
 pass-through wrappers, an arm without null-space posture motion (six joints, or a zero posture
 gain). Anything else — another planner, estimator or excitation, extra QP parts,
 ``compiled = False``, a planner or estimator replaced after construction — runs the readable
