@@ -664,20 +664,40 @@ def _move_on_blind(
     """The wrench bound and the monitor on a tick without a usable reading
     (``WrenchBound.update`` and ``AssumptionMonitor.update`` with ``None``): the bound
     propagated along the motion, the monitor's path extended; nothing else moves."""
-    R_b, p_b = _pose(poses, P_BOUND)
-    motion = _small_motion(R, p, R_b, p_b)
-    motion_m = (
-        motion if _same_pose(poses, P_MONITOR, P_BOUND) else _relative(R, p, poses, P_MONITOR)
-    )
-    length = c[C_LENGTH]
-    F[F_VALUE] += c[C_KBAR] * (_motion_norm(motion, length) + c[C_ENV_SPEED] * c[C_DT])
+    motion, motion_m = _motions(R, p, poses)
+    F[F_VALUE] = _propagated(F, motion, c)
     F[F_FRESH] = np.inf
     F[F_BOUND_SEEN] = F[F_VALUE]
+    F[F_PATH] += _motion_norm(motion_m, c[C_LENGTH])
+    _record_pose(R, p, F[F_PATH], poses, rings, meta)
+
+
+@njit(cache=True)
+def _motions(R: np.ndarray, p: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The motion since the pose the bound last saw, and since the monitor's (the same pose,
+    in the steady state: one relative motion for both then)."""
+    R_b, p_b = _pose(poses, P_BOUND)
+    motion = _small_motion(R, p, R_b, p_b)
+    if _same_pose(poses, P_MONITOR, P_BOUND):
+        return motion, motion
+    return motion, _relative(R, p, poses, P_MONITOR)
+
+
+@njit(cache=True)
+def _propagated(F: np.ndarray, motion: np.ndarray, c: np.ndarray) -> float:
+    """The bound carried along ``motion`` and the environment's own motion over a tick."""
+    return F[F_VALUE] + c[C_KBAR] * (_motion_norm(motion, c[C_LENGTH]) + c[C_ENV_SPEED] * c[C_DT])
+
+
+@njit(cache=True)
+def _record_pose(
+    R: np.ndarray, p: np.ndarray, path: float, poses: np.ndarray, rings: Rings, meta: np.ndarray
+) -> None:
+    """This tick's pose as the bound and the monitor keep it, and the monitor's path sample."""
     _push(rings[R_BOUND_POSES], meta, R_BOUND_POSES, np.concatenate((R.ravel(), p)))
     _set_pose(poses, P_BOUND, R, p)
-    F[F_PATH] += _motion_norm(motion_m, length)
     _set_pose(poses, P_MONITOR, R, p)
-    _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([F[F_PATH]]))
+    _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([path]))
 
 
 @njit(cache=True)
@@ -750,14 +770,9 @@ def measure(
     reading_norm = _wrench_norm(wrench, length)
     # The bound, the monitor and the energy each move on from the last pose they saw — the
     # same pose, in the steady state: one relative motion for the three then.
-    R_b, p_b = _pose(poses, P_BOUND)
-    motion = _small_motion(R, p, R_b, p_b)
-    motion_m = (
-        motion if _same_pose(poses, P_MONITOR, P_BOUND) else _relative(R, p, poses, P_MONITOR)
-    )
+    motion, motion_m = _motions(R, p, poses)
     motion_e = motion if _same_pose(poses, P_ENERGY, P_BOUND) else _relative(R, p, poses, P_ENERGY)
-    step = _motion_norm(motion, length)
-    propagated = F[F_VALUE] + kbar * (step + c[C_ENV_SPEED] * c[C_DT])
+    propagated = _propagated(F, motion, c)
     fresh = np.inf
     unseen = F[F_UNSEEN]
     if not stale:
@@ -787,14 +802,11 @@ def measure(
     F[F_BOUND_SEEN] = seen
     ints[I_REJECTED] = 0
     vecs[V_LAST_WRENCH] = wrench
-    _push(rings[R_BOUND_POSES], meta, R_BOUND_POSES, np.concatenate((R.ravel(), p)))
-    _set_pose(poses, P_BOUND, R, p)
     F[F_FRESH] = fresh
     F[F_UNSEEN] = unseen
     F[F_VALUE] = value
     F[F_PATH] = path
-    _set_pose(poses, P_MONITOR, R, p)
-    _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([path]))
+    _record_pose(R, p, path, poses, rings, meta)
     if not stale and not failed:
         window = int(c[C_WINDOW])
         mean = 0.0
