@@ -2294,11 +2294,11 @@ class FusedTick:
         n = self._n
         if not (
             type(q) is np.ndarray
-            and q.dtype is _FLOAT64
+            and (q.dtype is _FLOAT64 or q.dtype == _FLOAT64)
             and q.shape == (n,)
             and q.flags.c_contiguous
             and type(wrench) is np.ndarray
-            and wrench.dtype is _FLOAT64
+            and (wrench.dtype is _FLOAT64 or wrench.dtype == _FLOAT64)
             and wrench.shape == (6,)
             and wrench.flags.c_contiguous
         ):
@@ -2848,7 +2848,9 @@ _STATUSES = {
 }
 
 _NAN7 = np.full(N_VARS, np.nan)  # (writeable: a read-only array is another numba type)
-_FLOAT64 = np.dtype(np.float64)  # (numpy's built-in dtypes are singletons: an identity test)
+# Arrays numpy makes share this dtype object (the fast identity test); an unpickled array (from
+# another process, Dask, a file) has an equal copy of it, which the equality test accepts.
+_FLOAT64 = np.dtype(np.float64)
 
 
 def _osqp_outcome_message(

@@ -9,6 +9,7 @@ with OSQP — while the fused path really runs (it is checked to carry most tick
 from __future__ import annotations
 
 import ctypes
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -640,3 +641,19 @@ def test_a_c_error_inside_the_one_call_osqp_tick_holds_still() -> None:
     b = manip.step(episode.q[2501], episode.wrench[2501])
     assert b.status is not sm.Status.HOLD_SOLVER_FAILURE
     assert handle[osqp_native.H_SETUPS] == setups + 1
+
+
+def test_readings_that_crossed_a_process_stay_on_the_fused_path() -> None:
+    """An unpickled float64 array (from a worker process, Dask, a file) has its own copy of the
+    dtype object: the fused tick must take it as numpy's own float64, not hand every such
+    tick to the readable path (10× slower)."""
+    manip, episode = _fused_on_goal_b("daqp", 2500)
+    reference, _ = _fused_on_goal_b("daqp", 2500)
+    for k in range(2500, 2510):
+        q, wrench = pickle.loads(pickle.dumps((episode.q[k], episode.wrench[k])))
+        assert q.dtype is not np.dtype(np.float64)  # the case under test
+        a = manip.step(q, wrench)
+        b = reference.step(episode.q[k], episode.wrench[k])
+        assert manip.fused.active, k
+        assert type(a) is type(b)
+        np.testing.assert_array_equal(a.qdot, b.qdot)
