@@ -18,6 +18,50 @@ every one of the region's eigenscrews has a match; a new region is opened only a
 ``confirm`` consecutive unmatched poses that match one another, so that one bad estimate (or a
 transition between regions) does not create one.
 A matched region's constraint is re-estimated from an exponential running mean of its K.
+
+**A region whose K drifts** (``follow``, the default). Algorithm 2 updates a matched region's
+constraint by a running combination ^iC_k = f(^iC_{k-1}, {e_k}); the paper leaves f open. The
+exponential running mean (``blend``) averages the estimate's noise, but it lags a K that
+changes along the path: on a ramp it trails by (1 − blend)/blend samples' worth of change, 4 for
+the 0.2 used here. Triangle A's k_θz triples along its path, the membrane's rotational block
+falls by 60 %; the atlas fed the *exact* K at its recorded poses opened two regions on triangle
+A and three on the membrane, each step between consecutive samples (≤ 0.1 in Eq. 14's relative
+distance, once the out-of-plane axes have settled) far inside γ, the distance to the mean not.
+A region is a set of poses with the *same constraint*, and a constraint that changes by small
+steps is still the same one; a new one is a *step* — regions.toml's contacts change the exact K
+between two samples by 1.3 (line spring → membrane) and 15 (→ hinge) in that distance. So with
+``follow`` a pose also matches (Eq. 14, the same γ and floor) the region's *recent* K:
+
+- for the region the stream is in (the last pose matched it), K at this pose predicted to first
+  order along the path from the region's last two poses,
+
+  .. math::
+
+      \\hat K(\\zeta) = K_l + \\sigma (K_l - K_p), \\qquad
+      \\sigma = \\frac{\\langle \\delta_{pl}, \\delta_{l} \\rangle}{\\| \\delta_{pl} \\|^2},
+
+  δ_pl the (length-scaled) twist from the previous pose to the last, δ_l from the last to this
+  one, σ clipped to ±:data:`MAX_EXTRAPOLATION` (a pose held still predicts K_l; one moving back
+  predicts backwards); the stiffness of a conservative field is a function of the pose, so the
+  path, not the time, is what a drift is measured along;
+- for any other region (the stream left it), the K of the last pose it was matched at: where
+  the stream left it, which is where a path coming back meets it.
+
+A pose matches a region if it matches its mean or its recent K; a region is opened as before,
+only by ``confirm`` consecutive poses that match no region's mean nor recent K: a step the drift
+does not explain. The mean (not the recent K) is what the constraint is classified from, so the
+labels keep the mean's averaging. Measured on the shipped problems' recorded atlas feeds (the
+poses and the K the controller classified): the exact K then gives one region on triangle A and
+B, the membrane and the UR5 membrane, and regions.toml's three; plain RLS's K̂ gives the same
+labels as the mean alone on the single-region problems and regions.toml's three regions where
+the mean alone opened the membrane twice (its K̂ steps by 0.5 within the membrane, then
+continues from there). With ``follow=False`` it is the mean alone, as before.
+
+What ``follow`` cannot do is tell a lagging estimate's catch-up from a contact change: the
+tracking estimator's K̂ on triangle A is 24–37 % off while it moves and catches up with the
+tripling k_θz in bursts of 0.3–0.85 (Eq. 14's distance between consecutive samples), as large as
+its smeared estimate of regions.toml's line-spring-to-membrane contact (0.5–1.0 over five
+samples); any rule that follows the first merges the second.
 """
 
 from __future__ import annotations
@@ -118,6 +162,15 @@ class _Eigenspaces(NamedTuple):
     def empty(self) -> bool:
         return self.values.size == 0
 
+
+# The first-order prediction of a region's K goes at most this many of its last steps beyond its
+# last K (forward or back): a pose far from the last two (after a gap in the stream) is not
+# extrapolated to.
+MAX_EXTRAPOLATION = 2.0
+
+# A twist between two poses shorter than this (length-scaled) [m] gives no direction to predict
+# along: the prediction is the last K.
+_STILL = 1e-9
 
 # A K has six axes, so an atlas' set has at most six screws.
 _SLOTS = 6
@@ -244,7 +297,10 @@ class Region:
         constraint: the recognised constraint, from the running mean of the region's K.
         poses: the gripper poses (world) at which the region was seen.
         stiffness: running (exponential) mean of the K seen in the region (6, 6).
-        screws: λ-scaled significant eigenscrews the region is matched by (6, n).
+        screws: λ-scaled significant eigenscrews of the running mean, which the region is
+            matched by (6, n).
+        recent: the K of the last pose the region was matched at (6, 6), which (with
+            ``follow``) it is matched by too, predicted along the path while the stream is in it.
 
     The atlas writes these (and keeps the screws of all its regions side by side for
     matching): read them, do not assign them.
@@ -255,6 +311,11 @@ class Region:
     poses: list[pin.SE3] = field(default_factory=list)
     stiffness: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
     screws: np.ndarray = field(default_factory=lambda: np.zeros((6, 0)))
+    recent: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    # The recent K's screws, and the K and pose before it while the stream stayed in the region
+    # (None if it had just entered it): what the first-order prediction is made from.
+    _recent_screws: np.ndarray = field(default_factory=lambda: np.zeros((6, 0)), repr=False)
+    _previous: tuple[np.ndarray, pin.SE3] | None = field(default=None, repr=False)
 
     @property
     def label(self) -> str:
@@ -272,6 +333,10 @@ class StiffnessAtlas:
         accuracy: relative accuracy of the K stream (a fraction of its stiffest eigenscrew),
             the floor of Eq. 14's normalisation (see :class:`_ScrewTable`); 0 for the
             paper's Eq. 14 on exact K, 0.1 (issue 4's 10 %) for online estimates.
+        follow: a pose also matches a region by its recent K, predicted along the path while
+            the stream is in it, so that a K that drifts along the path stays one region and
+            only a step opens a new one (see the module's docstring); False: by its running
+            mean alone.
     """
 
     def __init__(
@@ -281,6 +346,7 @@ class StiffnessAtlas:
         thresholds: AxisThresholds | None = None,
         blend: float = 0.2,
         accuracy: float = 0.1,
+        follow: bool = True,
     ) -> None:
         self.gamma = as_positive(gamma, "gamma")
         self.accuracy = as_positive(accuracy, "accuracy", allow_zero=True)
@@ -290,14 +356,19 @@ class StiffnessAtlas:
         self.blend = as_positive(blend, "blend")
         if self.blend > 1.0:
             raise InvalidArgumentError("blend", f"must be in (0, 1], got {blend!r}")
+        if not isinstance(follow, bool):
+            raise InvalidArgumentError("follow", f"must be True or False, got {follow!r}")
+        self.follow = follow
         self.thresholds = AxisThresholds() if thresholds is None else thresholds
         self.regions: list[Region] = []
         self.active: Region | None = None
         self._unmatched: list[tuple[pin.SE3, np.ndarray, np.ndarray | None]] = []
         self._pending_screws = np.zeros((6, 0))  # the latest unmatched pose's
         # The screw sets a pose is compared with, all in one pass: the latest unmatched pose's
-        # (set 0, read while a new region is being confirmed) and every region's (set 1 + index).
+        # (set 0, read while a new region is being confirmed) and every region's mean's (set
+        # 1 + index); and, with ``follow``, every region's recent K's (set index).
         self._sets = _ScrewTable([self._pending_screws])
+        self._recent = _ScrewTable()
 
     def _screws(self, K: np.ndarray, wrench: np.ndarray | None) -> list[np.ndarray]:
         """The screws Eq. 14 compares of each K of a stack (B, 6, 6) (finite): those of
@@ -319,7 +390,29 @@ class StiffnessAtlas:
         if len(self._sets) != 1 + len(self.regions):  # `regions` was changed from outside
             screws = [self._pending_screws] + [region.screws for region in self.regions]
             self._sets = _ScrewTable(screws)
+            self._recent = _ScrewTable([region._recent_screws for region in self.regions])
         return self._sets
+
+    def _predicted(self, region: Region, pose: pin.SE3) -> np.ndarray:
+        """The region's K at ``pose``, to first order along the path from its last two poses
+        (the module's docstring); its last K when there is no previous one or no motion."""
+        if region._previous is None:
+            return region.recent
+        K_previous, pose_previous = region._previous
+        last = region.poses[-1]
+        step = self._twist(pose_previous, last)
+        norm = float(step @ step)
+        if norm < _STILL**2:
+            return region.recent
+        sigma = float(step @ self._twist(last, pose)) / norm
+        sigma = min(max(sigma, -MAX_EXTRAPOLATION), MAX_EXTRAPOLATION)
+        return region.recent + sigma * (region.recent - K_previous)
+
+    def _twist(self, start: pin.SE3, end: pin.SE3) -> np.ndarray:
+        """The twist from ``start`` to ``end`` (6,), rotations scaled to length [m]."""
+        twist = pin.log6(start.actInv(end)).vector.copy()
+        twist[3:] *= self.thresholds.length_scale
+        return twist
 
     def update(
         self, pose: pin.SE3, stiffness: np.ndarray, wrench: np.ndarray | None = None
@@ -337,22 +430,41 @@ class StiffnessAtlas:
         guess_mean = None if guess is None else self._blended(guess.stiffness, K)
         if guess_mean is not None and not np.isfinite(guess_mean).all():
             guess_mean = None  # then the join says so, as it would without the guess
-        stack = K[None] if guess_mean is None else np.array([K, guess_mean])
-        screws = self._screws(stack, wrench)
+        stack = [K] if guess_mean is None else [K, guess_mean]
+        # The region the stream is in is matched by its K predicted at this pose (decomposed
+        # in the same call); it was left with its last K's screws, which it is matched by again
+        # if the pose joins none.
+        predicted = None
+        if self.follow and guess is not None:
+            predicted = self._predicted(guess, pose)
+            if np.isfinite(predicted).all():
+                stack.append(predicted)
+            else:
+                predicted = None
+        screws = self._screws(np.array(stack), wrench)
         local = screws[0]
         spaces = _Eigenspaces.of(local, self.gamma, self.accuracy, orthonormal=True)
         sets = self._screw_sets()
         # Eq. 14 against every set at once, answered for the regions and the pending pose apart.
         counts = sets.counts
         found = sets.all_found(spaces)
-        matches = np.flatnonzero(_matches(counts[1:], found[1:], spaces.empty))
+        matched = _matches(counts[1:], found[1:], spaces.empty)
+        if self.follow and len(self.regions):
+            recent = self._recent
+            if predicted is not None and guess is not None:
+                recent.set(guess.index, screws[-1])
+            matched = matched | _matches(recent.counts, recent.all_found(spaces), spaces.empty)
+            if predicted is not None and guess is not None:
+                recent.set(guess.index, guess._recent_screws)
+        matches = np.flatnonzero(matched)
         if len(matches):  # the first region that matches wins
             region = self.regions[int(matches[0])]
             if region is guess and guess_mean is not None:
-                self._join(region, pose, guess_mean, screws[1], wrench)
+                self._join(region, pose, guess_mean, screws[1], K, local, wrench)
             else:
                 mean = as_matrix(self._blended(region.stiffness, K), "K", (6, 6))
-                self._join(region, pose, mean, self._screws(mean[None], wrench)[0], wrench)
+                mean_screws = self._screws(mean[None], wrench)[0]
+                self._join(region, pose, mean, mean_screws, K, local, wrench)
             self._unmatched.clear()
             self.active = region
             return region
@@ -374,8 +486,12 @@ class StiffnessAtlas:
             poses=list(poses),
             stiffness=mean,
             screws=self._screws(as_matrix(mean, "K", (6, 6))[None], last_wrench)[0],
+            recent=K,
+            _recent_screws=local,
+            _previous=(Ks[-2], poses[-2]) if len(Ks) > 1 else None,
         )
         self._screw_sets().append(region.screws)
+        self._recent.append(region._recent_screws)
         self.regions.append(region)
         self._unmatched.clear()
         self.active = region
@@ -387,13 +503,21 @@ class StiffnessAtlas:
         pose: pin.SE3,
         stiffness: np.ndarray,
         screws: np.ndarray,
+        K: np.ndarray,
+        local: np.ndarray,
         wrench: np.ndarray | None,
     ) -> None:
-        """``region`` takes the pose: its running mean is now ``stiffness``, with ``screws``."""
+        """``region`` takes the pose: its running mean is now ``stiffness``, with ``screws``; its
+        recent K is ``K``, with ``local``."""
+        # The previous K, to predict from, only if the stream was in the region just before.
+        region._previous = (region.recent, region.poses[-1]) if region is self.active else None
         region.poses.append(pose.copy())
         region.stiffness = stiffness
         region.screws = screws
+        region.recent = K
+        region._recent_screws = local
         self._screw_sets().set(1 + region.index, region.screws)
+        self._recent.set(region.index, local)
         if len(region.poses) % 10 == 0:  # re-classify, decimated
             region.constraint = classify(region.stiffness, wrench, thresholds=self.thresholds)
 

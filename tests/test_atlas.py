@@ -63,6 +63,90 @@ def test_one_outlier_does_not_open_a_region():
     assert atlas.labels == ["linear_spring"]
 
 
+# ------------------------------------------------------------------------------------------
+# A region whose K drifts along the path (``follow``) against a step of K (a new region).
+# ------------------------------------------------------------------------------------------
+
+_ROTATIONS = np.diag([1.0, 1.0, 1.0, 0.05, 0.05, 0.05])  # moments and rotations in α-ish units
+_K0 = _ROTATIONS @ np.diag([900.0, 600.0, 400.0, 700.0, 500.0, 300.0]) @ _ROTATIONS
+
+
+def _drifting(n: int = 15, step_at: int | None = None, other: np.ndarray | None = None):
+    """Poses 1 mm apart along x; K's y stiffness triples smoothly along them (×3^(k/(n−1))),
+    or, with ``step_at``, triples between two samples there (or K becomes ``other``)."""
+    for k in range(n):
+        pose = pin.SE3(np.eye(3), np.array([1e-3 * k, 0.0, 0.0]))
+        K = _K0.copy()
+        if step_at is None:
+            K[1, 1] *= 3.0 ** (k / (n - 1))
+        elif k >= step_at:
+            K = other.copy() if other is not None else _K0.copy()
+            if other is None:
+                K[1, 1] *= 3.0
+        yield pose, K, np.zeros(6)
+
+
+def _labels(stream, **kwargs) -> list[str]:
+    atlas = StiffnessAtlas(**kwargs)
+    for pose, K, wrench in stream:
+        atlas.update(pose, K, wrench)
+    return atlas.labels
+
+
+def test_a_k_that_triples_smoothly_along_the_path_is_one_region():
+    """Each sample 8 % stiffer along y than the last: inside γ; the running mean alone lags it
+    by four samples' worth and loses it (the test tells the two apart)."""
+    assert len(_labels(_drifting())) == 1
+    assert len(_labels(_drifting(), follow=False)) > 1
+
+
+def test_a_k_that_triples_in_one_step_is_a_new_region():
+    assert len(_labels(_drifting(step_at=7))) == 2
+    hinge = _K0.copy()
+    hinge[2, 2] = 5.0  # a different constraint: z becomes free
+    assert len(_labels(_drifting(step_at=7, other=hinge))) == 2
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_drift_and_step_are_told_apart_through_an_estimates_noise(seed):
+    """With 2 % of ‖K̃‖ on every entry (the estimate's noise of the tests above)."""
+    assert len(_labels(_noisy(_drifting(), seed))) == 1
+    assert len(_labels(_noisy(_drifting(step_at=7), seed))) == 2
+
+
+@pytest.mark.parametrize("name", ["triangle_goal_a", "triangle_goal_b"])
+def test_the_exact_k_along_the_triangle_is_one_region(name):
+    """One environment whose k_θz triples along the path (and back): one region; the running
+    mean alone opens four."""
+    stream = list(_path(sm.load_problem(f"problems/{name}.toml"), n=200, back=True))
+    assert len(_labels(stream)) == 1
+    assert len(_labels(stream, follow=False)) == 4
+
+
+def test_a_pose_held_still_predicts_the_last_k():
+    """No motion since the last pose: the first-order prediction is the last K (the stream in
+    place, as at a goal, is not extrapolated along the path)."""
+    atlas = StiffnessAtlas(confirm=2)
+    stream = list(_drifting(n=4))
+    for pose, K, wrench in stream:
+        atlas.update(pose, K, wrench)
+    region = atlas.regions[0]
+    np.testing.assert_array_equal(atlas._predicted(region, region.poses[-1]), region.recent)
+    ahead = pin.SE3(np.eye(3), np.array([4e-3, 0.0, 0.0]))
+    np.testing.assert_allclose(
+        atlas._predicted(region, ahead), 2.0 * stream[-1][1] - stream[-2][1], rtol=1e-9
+    )
+    far = pin.SE3(np.eye(3), np.array([1.0, 0.0, 0.0]))  # clipped to two steps ahead
+    np.testing.assert_allclose(
+        atlas._predicted(region, far), 3.0 * stream[-1][1] - 2.0 * stream[-2][1], rtol=1e-9
+    )
+
+
+def test_follow_must_be_a_bool():
+    with pytest.raises(sm.InvalidArgumentError, match="`follow`"):
+        StiffnessAtlas(follow=1)  # type: ignore[arg-type]
+
+
 def test_eq14_match_is_sign_free_and_scale_aware():
     s = np.array([[1.0], [0.0], [0.0], [0.0], [0.0], [0.0]]) * 100.0
     assert screws_match(s, -s, 0.25)
@@ -108,16 +192,9 @@ def test_soft_axes_are_compared_to_the_estimate_accuracy():
 @pytest.mark.parametrize(
     ("name", "labels"),
     [
-        pytest.param(
-            "regions",
-            ["linear_spring", "membrane", "flexible_hinge"],
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 11 regression, open: with raw readings, the 20-sample planning "
-                "filter and the start-up lag check the online atlas opens the membrane region "
-                "twice (line spring, membrane, membrane, hinge)",
-            ),
-        ),
+        # Issue 11's regression (the membrane opened twice: its K̂ steps by 0.5 in Eq. 14's
+        # distance within the membrane) is gone with the region's recent K (``follow``).
+        ("regions", ["linear_spring", "membrane", "flexible_hinge"]),
         ("line_spring", ["linear_spring"]),
         ("flexible_hinge", ["flexible_hinge"]),
         ("membrane", ["membrane"]),
@@ -268,47 +345,80 @@ class _ReferenceAtlas:
     alone (:func:`_reference_match`), every K decomposed by the public
     :func:`~safe_manip.eigenscrew.invariant_eigenscrews` when it is needed."""
 
-    def __init__(self, gamma: float = 0.25, confirm: int = 3, accuracy: float = 0.1) -> None:
-        self.gamma, self.confirm, self.accuracy = gamma, confirm, accuracy
+    def __init__(
+        self, gamma: float = 0.25, confirm: int = 3, accuracy: float = 0.1, follow: bool = True
+    ) -> None:
+        self.gamma, self.confirm, self.accuracy, self.follow = gamma, confirm, accuracy, follow
         self.th = AxisThresholds()
         self.regions: list[dict] = []
-        self.unmatched: list[tuple[np.ndarray, np.ndarray | None]] = []
+        self.unmatched: list[tuple[np.ndarray, np.ndarray | None, pin.SE3]] = []
         self.pending = np.zeros((6, 0))
+        self.active: int | None = None
+
+    def twist(self, start: pin.SE3, end: pin.SE3) -> np.ndarray:
+        v = pin.log6(start.actInv(end)).vector.copy()
+        v[3:] *= self.th.length_scale
+        return v
+
+    def predicted(self, region: dict, pose: pin.SE3) -> np.ndarray:
+        """K_l + σ (K_l − K_p), σ the new step's projection on the last one, within ±2."""
+        if region["previous"] is None:
+            return region["recent"]
+        K_previous, pose_previous = region["previous"]
+        step = self.twist(pose_previous, region["pose"])
+        if step @ step < 1e-18:
+            return region["recent"]
+        sigma = np.clip(step @ self.twist(region["pose"], pose) / (step @ step), -2.0, 2.0)
+        return region["recent"] + sigma * (region["recent"] - K_previous)
 
     def screws(self, K: np.ndarray, wrench: np.ndarray | None) -> np.ndarray:
         s = invariant_eigenscrews(K, wrench, length_scale=self.th.length_scale)
         keep = s.values >= self.th.gamma_c * max(s.translational_stiffness, 1e-12)
         return s.vectors[:, keep] * s.values[keep]
 
-    def update(self, K: np.ndarray, wrench: np.ndarray | None) -> int | None:
+    def update(self, K: np.ndarray, wrench: np.ndarray | None, pose: pin.SE3) -> int | None:
         local = self.screws(K, wrench)
         for index, region in enumerate(self.regions):
-            if _reference_match(region["screws"], local, self.gamma, self.accuracy):
+            sets = [region["screws"]]
+            if self.follow:  # the recent K, predicted along the path in the region the stream is in
+                recent = self.predicted(region, pose) if index == self.active else region["recent"]
+                sets.append(self.screws(recent, wrench))
+            if any(_reference_match(s, local, self.gamma, self.accuracy) for s in sets):
                 region["n"] += 1
                 region["stiffness"] = region["stiffness"] + 0.2 * (K - region["stiffness"])
                 region["screws"] = self.screws(region["stiffness"], wrench)
                 if region["n"] % 10 == 0:
                     region["constraint"] = classify(region["stiffness"], wrench)
+                consecutive = index == self.active
+                region["previous"] = (region["recent"], region["pose"]) if consecutive else None
+                region["recent"], region["pose"] = K, pose
                 self.unmatched.clear()
+                self.active = index
                 return index
         if self.unmatched and not _reference_match(self.pending, local, self.gamma, self.accuracy):
             self.unmatched.clear()
-        self.unmatched.append((K, wrench))
+        self.unmatched.append((K, wrench, pose))
         self.pending = local
         if len(self.unmatched) < self.confirm:
+            self.active = None
             return None
-        mean = np.mean([k for k, _ in self.unmatched], axis=0)
+        mean = np.mean([k for k, _, _ in self.unmatched], axis=0)
         wrench = self.unmatched[-1][1]
+        previous = self.unmatched[-2] if len(self.unmatched) > 1 else None
         self.regions.append(
             {
                 "n": len(self.unmatched),
                 "stiffness": mean,
                 "screws": self.screws(mean, wrench),
                 "constraint": classify(mean, wrench),
+                "recent": K,
+                "pose": pose,
+                "previous": None if previous is None else (previous[0], previous[2]),
             }
         )
         self.unmatched.clear()
-        return len(self.regions) - 1
+        self.active = len(self.regions) - 1
+        return self.active
 
 
 def _noisy(stream, seed: int, level: float = 0.02):
@@ -321,21 +431,22 @@ def _noisy(stream, seed: int, level: float = 0.02):
         yield pose, K + noise * np.outer(lengths, lengths), wrench + rng.normal(size=6) * 0.1
 
 
+@pytest.mark.parametrize("follow", [True, False])
 @pytest.mark.parametrize(
     ("name", "noise"),
     [("regions", None), ("regions", 1), ("triangle_goal_a", 2), ("flexible_hinge", 3)],
 )
-def test_the_atlas_decides_as_the_straightforward_algorithm_2(name, noise):
+def test_the_atlas_decides_as_the_straightforward_algorithm_2(name, noise, follow):
     """Along a shipped problem's path and back, exact or with an estimate's noise: every update
     returns the same region, and the regions end with the same mean, screws (bit for bit: the
     same decomposition) and constraint."""
     stream = list(_path(sm.load_problem(f"problems/{name}.toml"), n=120, back=True))
     if noise is not None:
         stream = list(_noisy(stream, noise))
-    atlas, reference = StiffnessAtlas(), _ReferenceAtlas()
+    atlas, reference = StiffnessAtlas(follow=follow), _ReferenceAtlas(follow=follow)
     for pose, K, wrench in stream:
         region = atlas.update(pose, K, wrench)
-        assert (None if region is None else region.index) == reference.update(K, wrench)
+        assert (None if region is None else region.index) == reference.update(K, wrench, pose)
     assert len(atlas.regions) == len(reference.regions) >= 1
     for region, expected in zip(atlas.regions, reference.regions, strict=True):
         assert expected["screws"].shape[1] > 0  # (a region without screws is a special case)
