@@ -308,11 +308,20 @@ def test_issue_target_alpha_within_10_percent_at_every_settled_tick(name):
         pytest.param(
             "triangle_goal_a",
             marks=_missed(
-                "membrane, unknown, flexible_hinge: the last from the settled K̂ at the goal; "
-                "the atlas fed the exact K at the same poses opens two (k_θz triples)"
+                "membrane, unknown, flexible_hinge (the last from the settled K̂ at the goal): "
+                "the atlas fed the exact K at the same poses now opens one (its regions follow "
+                "a drifting K), but K̂ is 24-37 % off while moving and jumps by 0.3-0.85 in Eq. "
+                "14's distance between consecutive samples, as much as its smeared estimate of "
+                "regions.toml's line-spring-to-membrane contact (0.5-1.0)"
             ),
         ),
-        pytest.param("triangle_goal_b", marks=_missed("membrane, unknown, unknown")),
+        pytest.param(
+            "triangle_goal_b",
+            marks=_missed(
+                "membrane, unknown, unknown; the exact K at the same poses: one region; K̂ "
+                "jumps by up to 0.94 between consecutive samples"
+            ),
+        ),
     ],
 )
 def test_the_triangle_opens_no_spurious_region(name):
