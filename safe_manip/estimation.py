@@ -596,14 +596,19 @@ class IncrementEstimator(StiffnessEstimator):
         if verdict.reset:
             self.filter.reset()
         if verdict.change:
-            self._explore_until = self._updates + self._settle
-            self._flush_until = self._updates + self._flush
-            self.changes += 1
+            self._start_exploring()
         if verdict.skip:
             return False  # a step of the wrench, not a stiffness: nothing to fit
         if self._updates == self._flush_until:  # the data that straddled the change are out
             self.filter.reset()
         return True
+
+    def _start_exploring(self) -> None:
+        """A change of the environment: explore for ``estimator.settle`` seconds of updates,
+        the fit reset again once the increments that straddle the change are out."""
+        self._explore_until = self._updates + self._settle
+        self._flush_until = self._updates + self._flush
+        self.changes += 1
 
     def _count(self, residual: np.ndarray) -> None:
         """One increment fitted: the running mean square of the residual, the update count."""
