@@ -70,10 +70,30 @@ per increment against ~2.4 along the path, and the six sines, 1 Hz apart, need ~
 be told apart where the motion lasts 0.65–0.75 s. A batch fit of the same model on the
 noise-free data of 0.2–0.4 s is worse still (ill-conditioned); the prior on K₁ and the
 forgetting are what keep the recursive fit usable, and no setting of them (p₁ 0.3–10⁴, travel
-memory 60 amplitudes to ∞) gets triangle A below 24 % while moving or α̂ within 17 %. On
-``regions.toml`` α̂'s worst tick (85 %) is the first after the guard's hold at the hinge's
-snap-in, 3 ms after the true K stepped, before the filtered readings can show it; elsewhere α̂
-is within 13 %.
+memory 60 amplitudes to ∞) gets triangle A below 24 % while moving or α̂ within 17 %.
+
+**Where α̂ is off (issue 15 item 3's "α̂ within 10 % at every settled tick").** α̂ errs with
+the rotational block k_θ, not with k_x (within 7 % throughout), and while the robot moves: on
+triangle A from the first 0.1 s of the motion (11 % at 1.40 s, 21 % at 1.56 s) to the goal,
+on the membrane growing to 40 % as the robot slows down at the goal; the settle at the goal
+takes both back within 3 %. The lag is of the fit itself, not only of the filters: on triangle A
+at 1.45 s K̂'s k_θ is 0.70 N·m/rad, the K at the *filtered* pose (the data's) 0.81 and the K
+now 1.04; meanwhile θ_z's covariance grows 50-fold (0.37 → 20) and the gradient's stays at its
+prior, so neither K₀'s nor K₁'s rotational columns learn from the motion. It is not the noise
+(noise-free: 20 % and 30 %) nor the memory (travel memory 15 or 30 amplitudes: 20 % and 46–60
+%). While moving, the QP turns the object with the path (triangle A: a mean ω_z of −0.15 rad/s,
+then +0.11, against the excitation's 0.2 rad/s rms), so the rotation increments are mostly
+the path's, collinear with the translation. What did help is more rotational excitation, and
+that was not kept (below).
+
+**A step of the reading** (:meth:`TrackingEstimator._check_step`). The filters spread a step
+of the wrench (the hinge of ``regions.toml`` snapping in) over their window, so the change
+detector saw it a tick after the reading did, and that tick counted as settled with the old
+region's K̂ (α̂ 85 % off, 3 ms after the true K stepped). The raw reading's change from the last
+update, less −K̂ δξ of the motion between them, is the sensor's noise but for a step; more
+than :data:`STEP_FACTOR` times its running rms (and than the predicted change) starts
+exploring on that update. α̂'s worst settled tick on ``regions.toml`` is then 13 % (moving in
+the line spring's region); no other shipped problem triggers it.
 
 **The end of a run** (:meth:`TrackingEstimator.settle_at_goal`). K̂ arrives at the goal lagging
 the K there by what the motion could not teach it (triangle A 25 %, the membrane 38 %: the
@@ -87,7 +107,18 @@ of the motion are forgotten (triangle A 25 → 5 % in 0.6 s, the membrane 38 →
 line spring's band does not narrow at rest, its error wanders between 5 and 11 % there, so it
 stops after DRIFT_TICKS at 8 %). RLS never settles (the base class' default).
 
-Two things that did not help (measured, not kept): slowing the nominal motion while the band is
+What did not help, or not without breaking something (measured, not kept): rotational
+excitation beyond its configured amplitude — ×2 from ready on takes triangle A to 12 % while
+moving and α̂ to 13 % (the membrane's to 17 %), ×3 to 6 % and 8 %, but the 0.5 mm goal
+tolerance is then out of reach (×3: triangle A, the membrane; ×2: the flexible hinge and
+``regions.toml``). Gated by the rotational band (×1.5–3 where it is wide) ``regions.toml``
+stops short or detects no change at the membrane's entry (two membrane regions), and the hinge
+engages off its rest (max ‖[f; m/L]‖/w_max 0.38 → 0.69–1.32, a failed assumption at ×3); capped
+besides at the translational excitation's share of the limit's metric, triangle A is 19 % while
+moving and ``regions.toml`` stops short at 0.998 w_max.
+The gradient's regressor taken exactly through the filters (the moving average of σδ instead
+of σ̄ δ̄) takes triangle A to 21 % while moving but the membrane's α̂ to 44 % and loses
+``regions.toml``'s membrane region. Slowing the nominal motion while the band is
 wide (speed = 0.25 / the widest axis, within ``explore_speed``… 1) takes triangle A to 17 %
 while moving and 11 % at the end, but ``regions.toml`` (goal reached at 4.70 of its 5 s) then
 stops short; and the atlas founding regions only from a K̂ whose widest band axis is within Eq.
@@ -151,6 +182,11 @@ DRIFT_TICKS = 300
 BAND_FACTOR = 1.5
 #: Fraction of the excitation kept at the wrench limit: the QP keeps only what the limit allows.
 LIMIT_FLOOR = 0.5
+#: A raw reading whose change from the last one exceeds this many times the noise (and what K̂
+#: predicts from the tick's motion) is a step of the environment: explore at once.
+STEP_FACTOR = 5.0
+#: Weight of one tick in the running mean square of the raw readings' unexplained change.
+STEP_RATE = 0.01
 
 
 def axis_errors(estimate: np.ndarray, true: np.ndarray) -> np.ndarray:
@@ -303,6 +339,7 @@ class TrackingEstimator(IncrementEstimator):
         self._goal_ticks = 0  # ticks spent settling at the goal
         self._settle_band = np.inf  # the band's widest axis DRIFT_TICKS of settling ago
         self._settling = False
+        self._step_noise = 0.0  # running mean square of the readings' unexplained change [N²]
 
     def settle_at_goal(self) -> bool:
         """At the goal, hold and excite until the band's widest axis is back to what it was
@@ -393,12 +430,14 @@ class TrackingEstimator(IncrementEstimator):
         self._tick += 1
         if self._reference is None:
             self._reference = pose.copy()
-        self._pose_now = small_motion(pose, self._reference)
+        pose_before, self._pose_now = self._pose_now, small_motion(pose, self._reference)
+        reading = np.array(wrench, dtype=float)
+        self._check_step(reading, motion_increment(self._pose_now, pose_before))
         path = self._advance_path(self._scale * self._pose_now)
         sensor, own = self._path_filters
         path_filtered = float(own.push(sensor.push(np.array([path])))[0])
         pose_filtered = self._filters.pose(self._pose_now)
-        self._readings.append(np.array(wrench, dtype=float))
+        self._readings.append(reading)
         wrench = self._filters.wrench(wrench)
         self._history.append((pose_filtered, wrench, path_filtered))
         # Re-centre the model on the pose now: K̂ = K(s now), ahead of the filtered data.
@@ -410,6 +449,38 @@ class TrackingEstimator(IncrementEstimator):
         self._update_band()
         if self.ready and not np.isfinite(self._ready_band):
             self._ready_band = float(np.max(self._band))
+
+    def _check_step(self, reading: np.ndarray, motion: np.ndarray) -> None:
+        """Explore at once if the raw reading stepped (a spring snapping in, a contact made).
+
+        The filters spread a step of the wrench over their window: the change detector sees
+        it in the filtered increments a tick or more after the reading showed it, and K̂ (the
+        old region's) meanwhile counts as settled. The raw reading's change since the last
+        update, less the change K̂ predicts from the motion in between (−K̂ δξ), is the
+        sensor's noise but for a step; a step is a change more than :data:`STEP_FACTOR` times
+        the running rms of that unexplained change and than the predicted one (a retrace or a
+        hold between two updates moves the pose further than a tick).
+        """
+        if not self._readings:
+            return
+        alpha = stiffness_alpha(self._K) if self._updates else self._alpha
+        if not (np.isfinite(alpha) and alpha > 0.0):
+            alpha = self._alpha
+        weight = np.array([1.0, 1.0, 1.0, 1.0 / alpha, 1.0 / alpha, 1.0 / alpha])
+        predicted = -self._K @ motion
+        unexplained = weight * (reading - self._readings[-1] - predicted)
+        power = float(unexplained @ unexplained)
+        expected = float((weight * predicted) @ (weight * predicted))
+        if not np.isfinite(power):
+            return
+        if self._step_noise > 0.0 and power > STEP_FACTOR**2 * (self._step_noise + expected):
+            if self.ready and not self.exploring:
+                self.filter.reset()
+                self._start_exploring()
+            return  # a step is not noise: the running mean square does not learn it
+        if self._step_noise == 0.0:
+            self._step_noise = power
+        self._step_noise += STEP_RATE * (power - self._step_noise)
 
     def _fit(self, pose_filtered: np.ndarray, wrench: np.ndarray, path_filtered: float) -> None:
         old_pose, old_wrench, old_path = self._history[0]

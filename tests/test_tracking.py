@@ -167,6 +167,26 @@ def test_tracking_follows_a_stiffness_field_that_rls_lags():
     assert rls[-1] > 0.3
 
 
+def test_a_step_of_the_raw_reading_starts_exploring_at_once():
+    """1.5 s of the synthetic field, noisy, in place then moving: no change. Then the reading
+    steps by 1 N along x (a spring snapping in; ~6 times the rms of the noise's one-tick change,
+    ‖[Δf; Δm/α]‖ ≈ 0.17 N): the very update that sees it starts exploring, before the filtered
+    increments can show it."""
+    config = sm.load_problem("problems/triangle_goal_a.toml").controller
+    estimator = TrackingEstimator(config)
+    _drive(estimator, config)
+    assert estimator.ready
+    assert not estimator.exploring
+    assert estimator.changes == 0
+    z = np.array([0.025, 0.0, 0.0, 0.0, 0.0, 0.0])
+    pose = pin.SE3(np.eye(3), z[:3])
+    estimator.update(pose, _field_wrench(z))
+    assert not estimator.exploring
+    estimator.update(pose, _field_wrench(z) + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    assert estimator.exploring
+    assert estimator.changes == 1
+
+
 def test_non_finite_data_never_reach_the_estimate():
     config = sm.load_problem("problems/triangle_goal_a.toml").controller
     estimator = TrackingEstimator(config)
@@ -290,8 +310,8 @@ def test_issue_targets_while_moving_and_at_the_end(name):
             marks=[
                 pytest.mark.slow,
                 _missed(
-                    "85 % on one tick: the first after the guard's hold at the hinge's snap-in, "
-                    "3 ms after the true K stepped (13 % at worst elsewhere)"
+                    "12.9 % at 1.81 s, moving in the line spring's region (the snap-in's tick, "
+                    "85 % before, now explores: the raw reading's step)"
                 ),
             ],
         ),
