@@ -83,8 +83,13 @@ prior, so neither K₀'s nor K₁'s rotational columns learn from the motion. It
 (noise-free: 20 % and 30 %) nor the memory (travel memory 15 or 30 amplitudes: 20 % and 46–60
 %). While moving, the QP turns the object with the path (triangle A: a mean ω_z of −0.15 rad/s,
 then +0.11, against the excitation's 0.2 rad/s rms), so the rotation increments are mostly
-the path's, collinear with the translation. What did help is more rotational excitation, and
-that was not kept (below).
+the path's, collinear with the translation. And the increments while moving are not those of
+any one K: on triangle A (noise-free) the moment-z residual of the data against the true K at
+any lag 0–200 ticks is 5–6·10⁻⁴ N·m rms, against 7–10·10⁻⁴ N·m of θ_z's own signal (under
+2·10⁻⁵ at rest): the filters' window spans ~10 mm of a path along which k_θz grows by half,
+and what that does to the path's moment increments (4–7·10⁻³ N·m) is as large as what the
+excitation tells about k_θz. The prior p₀ of K₀ (10–10⁴) changes nothing. What did help is more
+rotational excitation, and that was not kept (below).
 
 **A step of the reading** (:meth:`TrackingEstimator._check_step`). The filters spread a step
 of the wrench (the hinge of ``regions.toml`` snapping in) over their window, so the change
@@ -118,7 +123,8 @@ besides at the translational excitation's share of the limit's metric, triangle 
 moving and ``regions.toml`` stops short at 0.998 w_max.
 The gradient's regressor taken exactly through the filters (the moving average of σδ instead
 of σ̄ δ̄) takes triangle A to 21 % while moving but the membrane's α̂ to 44 % and loses
-``regions.toml``'s membrane region. Slowing the nominal motion while the band is
+``regions.toml``'s membrane region; with p₁ 10 or 100 besides, triangle A 18–19 % while
+moving, α̂ 17–21 %, the membrane 42–46 %. Slowing the nominal motion while the band is
 wide (speed = 0.25 / the widest axis, within ``explore_speed``… 1) takes triangle A to 17 %
 while moving and 11 % at the end, but ``regions.toml`` (goal reached at 4.70 of its 5 s) then
 stops short; and the atlas founding regions only from a K̂ whose widest band axis is within Eq.
