@@ -129,9 +129,10 @@ wide (speed = 0.25 / the widest axis, within ``explore_speed``… 1) takes trian
 while moving and 11 % at the end, but ``regions.toml`` (goal reached at 4.70 of its 5 s) then
 stops short; and the atlas founding regions only from a K̂ whose widest band axis is within Eq.
 14's γ opens no region on triangle A and loses ``regions.toml``'s spring and membrane (its band
-is 0.5–4 there while K̂ is 4 % off). The atlas fed the *exact* K at the same poses opens two
-regions on triangle A and three on the membrane: a region whose K triples along the path is not
-one region to Eq. 14 with a running mean, whatever the estimator.
+is 0.5–4 there while K̂ is 4 % off). With the running mean alone the atlas fed the *exact* K at
+the same poses opened two regions on triangle A and three on the membrane; its regions now follow
+a drifting K (:mod:`~safe_manip.atlas`, ``follow``) and the exact K is one region on each, but
+K̂'s catch-up in bursts while it lags still looks like a step to it (three labels).
 
 **Uncertainty.** :attr:`TrackingEstimator.uncertainty_band` b (6,) bounds the per-axis relative
 error e_j = ‖D(K̂ − K)D e_j‖ / ‖DKD‖_F (:func:`axis_errors`, D of
