@@ -176,51 +176,70 @@ def assemble(
             box[i] = min(bound[i], speed_scale * bound[i] + abs(excitation[i]))
 
     # Objective: the pose task 2W², −2W²e and κ × the elastic energy κK_s, −κw_e.
-    hessian = kappa * stiffness_psd
+    # (Element by element below: at these sizes numpy's array expressions cost their
+    # temporaries, ~0.1 µs each.)
+    hessian = np.empty((_N_TWIST, _N_TWIST))
+    for i in range(_N_TWIST):
+        for j in range(_N_TWIST):
+            hessian[i, j] = kappa * stiffness_psd[i, j]
     gradient = np.empty(_N_TWIST)
     for i in range(_N_TWIST):
         w2 = 1.0 if i < 3 else alpha * alpha
         hessian[i, i] = 2.0 * w2 + hessian[i, i]
         gradient[i] = -2.0 * w2 * pose_error[i] + (-kappa * wrench[i])
         hessian[i, i] += reg
-    H = 0.5 * (hessian + hessian.T)
+    H = np.empty((_N_TWIST, _N_TWIST))
     P = np.zeros((_N_VARS, _N_VARS))
-    P[:_N_TWIST, :_N_TWIST] = H
+    for i in range(_N_TWIST):
+        for j in range(_N_TWIST):
+            H[i, j] = P[i, j] = 0.5 * (hessian[i, j] + hessian[j, i])
     P[_N_TWIST, _N_TWIST] = reg
     step = min(1.0, params[6] * dt)
-    nominal = -(step / dt) * _spd_solve(H, gradient)
+    nominal = _spd_solve(H, gradient)
+    for i in range(_N_TWIST):
+        nominal[i] *= -(step / dt)
     scale = 1.0
     for i in range(_N_TWIST):
         room = min(max(bound[i] - abs(excitation[i]), 0.0), speed_scale * bound[i])
         room *= 1.0 - 1e-3
         if abs(nominal[i]) > 0.0:
             scale = min(scale, room / abs(nominal[i]))
-    target = min(1.0, scale) * nominal + excitation
+    target = np.empty(_N_TWIST)
+    for i in range(_N_TWIST):
+        target[i] = min(1.0, scale) * nominal[i] + excitation[i]
     q_cost = np.empty(_N_VARS)
-    q_cost[:_N_TWIST] = -_matvec(H, target)
+    for i in range(_N_TWIST):
+        acc = 0.0
+        for j in range(_N_TWIST):
+            acc += H[i, j] * target[j]
+        q_cost[i] = -acc
     q_cost[_N_TWIST] = params[7]
 
     # The planning limit's tangent plane at w_e, in its metric.
     length = params[9]
     weighted = np.empty(_N_TWIST)
     inv_length = 1.0 / length
+    norm2 = 0.0
     for i in range(_N_TWIST):
         weighted[i] = wrench[i] if i < 3 else wrench[i] * inv_length
-    norm = np.sqrt(np.sum(weighted * weighted))
-    normal = weighted / max(norm, 1e-9 * params[10])
+        norm2 += weighted[i] * weighted[i]
+    norm = np.sqrt(norm2)
+    floor = max(norm, 1e-9 * params[10])
     limit_value = params[8] - norm
     n = velocity_map.shape[0]
     m = 1 + _N_TWIST + n
     A = np.zeros((m, _N_VARS))
     lower = np.empty(m)
     upper = np.empty(m)
-    rate = np.empty((_N_TWIST, _N_TWIST))  # Γ₆ K̂ dt
-    for i in range(_N_TWIST):
+    for i in range(_N_TWIST):  # the rows Γ₆ K̂ dt
         g_i = 1.0 if i < 3 else inv_length
         for j in range(_N_TWIST):
-            rate[i, j] = g_i * stiffness[i, j] * dt
-    A[1 : 1 + _N_TWIST, :_N_TWIST] = rate
-    A[0, :_N_TWIST] = -_matvec(rate.T, normal)
+            A[1 + i, j] = g_i * stiffness[i, j] * dt
+    for j in range(_N_TWIST):  # the limit's row: −(Γ₆ K̂ dt)ᵀ n, n = the unit normal
+        acc = 0.0
+        for i in range(_N_TWIST):
+            acc += A[1 + i, j] * (weighted[i] / floor)
+        A[0, j] = -acc
     A[0, _N_TWIST] = -1.0
     lower[0] = -np.inf
     upper[0] = params[11] * limit_value
@@ -246,8 +265,9 @@ def assemble(
 
     lb = np.empty(_N_VARS)
     ub = np.empty(_N_VARS)
-    lb[:_N_TWIST] = -box
-    ub[:_N_TWIST] = box
+    for i in range(_N_TWIST):
+        lb[i] = -box[i]
+        ub[i] = box[i]
     lb[_N_TWIST] = 0.0
     ub[_N_TWIST] = np.inf
     return P, q_cost, A, lower, upper, lb, ub, limit_value
@@ -270,22 +290,49 @@ def scaled_rows(
     on at least one side), and the bounds of the box then of those rows, clipped to ±1e30 (DAQP's
     "no bound").
     """
+    # (Element by element: numpy's array expressions cost their temporaries at these sizes.)
     d = np.ones(_N_VARS)
     d[3:_N_TWIST] = alpha
-    inv = 1.0 / d
-    P_y = P * np.outer(inv, inv)
-    q_y = q * inv
-    keep = np.isfinite(lower) | np.isfinite(upper)
-    rows = np.ascontiguousarray((A * inv)[keep])
+    inv = np.empty(_N_VARS)
+    for i in range(_N_VARS):
+        inv[i] = 1.0 / d[i]
+    P_y = np.empty((_N_VARS, _N_VARS))
+    q_y = np.empty(_N_VARS)
+    for i in range(_N_VARS):
+        for j in range(_N_VARS):
+            P_y[i, j] = P[i, j] * (inv[i] * inv[j])
+        q_y[i] = q[i] * inv[i]
+    m = A.shape[0]
+    kept = 0
+    for r in range(m):
+        if np.isfinite(lower[r]) or np.isfinite(upper[r]):
+            kept += 1
     n_box = lb.shape[0]
-    n_all = n_box + rows.shape[0]
-    up = np.empty(n_all)
-    low = np.empty(n_all)
-    up[:n_box] = ub * d
-    low[:n_box] = lb * d
-    up[n_box:] = upper[keep]
-    low[n_box:] = lower[keep]
-    return P_y, q_y, rows, np.clip(up, -1e30, 1e30), np.clip(low, -1e30, 1e30), d
+    rows = np.empty((kept, _N_VARS))
+    up = np.empty(n_box + kept)
+    low = np.empty(n_box + kept)
+    for i in range(n_box):
+        up[i] = _clip(ub[i] * d[i])
+        low[i] = _clip(lb[i] * d[i])
+    k = 0
+    for r in range(m):
+        if np.isfinite(lower[r]) or np.isfinite(upper[r]):
+            for j in range(_N_VARS):
+                rows[k, j] = A[r, j] * inv[j]
+            up[n_box + k] = _clip(upper[r])
+            low[n_box + k] = _clip(lower[r])
+            k += 1
+    return P_y, q_y, rows, up, low, d
+
+
+@njit(cache=True)
+def _clip(value: float) -> float:
+    """``np.clip(value, -1e30, 1e30)``, NaN kept (DAQP's "no bound" is ±1e30)."""
+    if value > 1e30:
+        return 1e30
+    if value < -1e30:
+        return -1e30
+    return value
 
 
 @njit(cache=True)
@@ -460,13 +507,32 @@ def rls_update(
 ) -> None:
     """One step of :class:`~safe_manip.estimation.RlsFilter`, in place on ``P`` and ``theta``:
     g = P x / (λ + xᵀ P x), Θ += g residualᵀ, P = (P − g (P x)ᵀ) / λ symmetrised, trace(P)
-    capped at 6 p₀."""
-    Px = P @ x
-    gain = Px / (forgetting + x @ Px)
-    theta += np.outer(gain, residual)
-    P_new = (P - np.outer(gain, Px)) / forgetting
-    P_new = 0.5 * (P_new + P_new.T)
-    trace = np.trace(P_new)
+    capped at 6 p₀. Written out in place (the products and the symmetrisation through numpy
+    cost ~2 µs at n = 6, most of it the temporaries)."""
+    n = x.shape[0]
+    Px = np.empty(n)
+    xPx = 0.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * x[j]
+        Px[i] = acc
+        xPx += x[i] * acc
+    denominator = forgetting + xPx
+    gain = np.empty(n)
+    for i in range(n):
+        gain[i] = Px[i] / denominator
+        for j in range(residual.shape[0]):
+            theta[i, j] += gain[i] * residual[j]
+    trace = 0.0
+    for i in range(n):  # (P − g (P x)ᵀ) / λ and its symmetric part, in place, pair by pair
+        for j in range(i, n):
+            a = (P[i, j] - gain[i] * Px[j]) / forgetting
+            b = (P[j, i] - gain[j] * Px[i]) / forgetting
+            P[i, j] = P[j, i] = 0.5 * (a + b)
+        trace += P[i, i]
     if trace > 6.0 * p0:
-        P_new *= 6.0 * p0 / trace
-    P[:, :] = P_new
+        cap = 6.0 * p0 / trace
+        for i in range(n):
+            for j in range(n):
+                P[i, j] *= cap

@@ -278,9 +278,11 @@ def test_psd_part_of_a_stiffness_with_a_tiny_negative_direction():
 
 
 def _rls_reference(P, theta, x, residual, forgetting, p0):
-    """RlsFilter.update as it was written before it became a kernel call."""
-    Px = P @ x
-    gain = Px / (forgetting + float(x @ Px))
+    """RlsFilter.update as it was written before it became a kernel call, with P x and xᵀ P x
+    summed in index order as the kernel sums them (BLAS sums in its own order, which drifts
+    ~1e-13 from it over 20 steps on these scales)."""
+    Px = np.array([sum(P[i, j] * x[j] for j in range(6)) for i in range(6)])
+    gain = Px / (forgetting + sum(x[i] * Px[i] for i in range(6)))
     theta = theta + np.outer(gain, residual)
     P = (P - np.outer(gain, Px)) / forgetting
     P = 0.5 * (P + P.T)
