@@ -966,7 +966,8 @@ def plan(
 
 @njit(cache=True)
 def _put(flat: np.ndarray, at: int, values: np.ndarray) -> int:
-    flat[at : at + values.shape[0]] = values
+    for i in range(values.shape[0]):  # (a loop: numba's slice assignment costs ~0.1 µs a call)
+        flat[at + i] = values[i]
     return at + values.shape[0]
 
 
@@ -2190,6 +2191,7 @@ class FusedTick:
         self._osqp_arrays: tuple[Any, ...] = ()  # (its NativeOsqp, the solver and fill tuples)
         self._osqp_report = np.zeros(N_OSQP_REPORT)
         self.constants = _constants(manip, self._daqp)
+        self._w_max, self._warmup = self.constants.item(C_W_MAX), self.constants.item(C_WARMUP)
 
     @staticmethod
     def supports(manip: SafeManipulator) -> bool:
@@ -2305,7 +2307,8 @@ class FusedTick:
             self.store()
             return None
         s = self.state
-        lag_tick = s.ints[I_LAG_TICK]
+        ints = s.ints
+        lag_tick = ints.item(I_LAG_TICK)
         if lag_tick >= 0 and self._lag_verdict_or_end(lag_tick):
             self.store()  # the lag check's verdict, or its end: the readable tick
             return None
@@ -2319,13 +2322,13 @@ class FusedTick:
         R, p = placement.rotation, placement.translation
         out, flags, c = self._out, self._flags, self.constants
         qdot = np.zeros(n)
-        if s.ints[I_FAILED]:
+        if ints.item(I_FAILED):
             return self._hold_failed(q, R, p, wrench)
         if lag_tick >= 0:
             return self._lag_check(q, R, p, J, wrench, qdot)
         if s.probe_loaded:
             return self._probe(q, R, p, J, wrench, qdot)
-        warm = s.ints[I_UPDATES] >= c[C_WARMUP]  # the estimate was ready before this tick
+        warm = ints.item(I_UPDATES) >= self._warmup  # the estimate was ready before this tick
         if warm and not self._layers and (self._native is not None or self._osqp is not None):
             code, done, alpha, task_error, limit_value, flat, slack, message, seconds = (
                 self._one_call(q, R, p, J, wrench, qdot)
@@ -2517,24 +2520,25 @@ class FusedTick:
     ) -> _Context:
         """After the plan: α̂ published, the trail and the atlas (Algorithm 2) updated; what
         every result of this tick reports."""
-        m, s, flags = self.manip, self.state, self._flags
-        m.alpha = float(alpha)
-        pose = None
-        if flags[G_TRAIL]:
+        m, F, flags = self.manip, self.state.F, self._flags
+        alpha = float(alpha)
+        m.alpha = alpha
+        trail, classify = flags.item(G_TRAIL), flags.item(G_CLASSIFY)
+        if trail or classify:
             pose = pin.SE3(R.copy(), p.copy())
-            m.trail._trail.append(pose)
-        if flags[G_CLASSIFY]:
-            pose = pose or pin.SE3(R.copy(), p.copy())
-            m.atlas.update(pose, K, w_plan.copy())
+            if trail:
+                m.trail._trail.append(pose)
+            if classify:
+                m.atlas.update(pose, K, w_plan.copy())
         region = m.atlas.active
-        w_max = self.constants.item(C_W_MAX)
+        w_max = self._w_max
         return _Context(
             K,
             w_plan,
             region.constraint if region is not None else None,
-            float(alpha),
-            s.F.item(F_READING_NORM) / w_max,
-            s.F.item(F_VALUE) / w_max,
+            alpha,
+            F.item(F_READING_NORM) / w_max,
+            F.item(F_VALUE) / w_max,
             float(task_error),
         )
 
@@ -2565,14 +2569,14 @@ class FusedTick:
         t: _Context,
     ) -> StepResult:
         """The tick's result from :func:`finish`'s code and notes."""
-        notes, out = self._notes, self._out
-        if raw and notes[N_WHY]:
-            why = (
-                f"answer violated constraints by {notes[N_VIOLATION]:.3g}"
-                if notes[N_WHY] == 1.0
-                else f"answer needs {notes[N_EXCESS]:.3g} N more slack than standing still"
+        why, violation, excess, solve_scale, budget_scale, plan_scale = self._notes.tolist()
+        if raw and why:
+            reason = (
+                f"answer violated constraints by {violation:.3g}"
+                if why == 1.0
+                else f"answer needs {excess:.3g} N more slack than standing still"
             )
-            message = f"{why}; scaled by {notes[N_SOLVE_SCALE]:.3g}"
+            message = f"{reason}; scaled by {solve_scale:.3g}"
         elif raw and done == T_SOLVER_FAILURE and not message:
             message = "solver returned no finite solution"
         if done in (T_SOLVER_FAILURE, T_NON_FINITE):
@@ -2595,20 +2599,19 @@ class FusedTick:
                 if failed
                 else ("non-finite command"),
             )
-        if notes[N_BUDGET_SCALE]:
-            scale = notes[N_BUDGET_SCALE]
-            message = message or f"twist scaled by {scale:.6g} into the safety budget"
-        if notes[N_PLAN_SCALE]:
-            scale = notes[N_PLAN_SCALE]
-            message = message or f"achieved twist scaled by {scale:.3g} to respect the limit"
-        return _FusedResult(
+        if budget_scale:
+            message = message or f"twist scaled by {budget_scale:.6g} into the safety budget"
+        if plan_scale:
+            message = message or f"achieved twist scaled by {plan_scale:.3g} to respect the limit"
+        out = self._out
+        return _FusedResult.of(
             qdot,
             out[0].copy(),
             _STATUSES[done],
             out[1].copy(),
             t.K.copy(),
             t.constraint,
-            tick,  # type: ignore[arg-type]
+            tick,
             solve_time,
             t.alpha,
             t.ratio,
@@ -2912,15 +2915,14 @@ class _LazyTick:
         limit_value: float,
         qp: np.ndarray,
     ) -> None:
-        self._flat, self._n = flat, n
-        self.error, self.wrench, self.limit_value, self.qp = error, wrench, limit_value, qp
-        self.alpha = alpha if math.isfinite(alpha) and alpha > 0.0 else DEFAULT_ALPHA
+        self._flat, self._n, self.error, self.wrench = flat, n, error, wrench
+        self.alpha, self.limit_value, self.qp = alpha, limit_value, qp
         self._tick: TickQP | None = None
 
     @property
     def problem(self) -> TickQP:
         if self._tick is None:
-            n, qp = self._n, self.qp
+            n, qp, alpha = self._n, self.qp, self.alpha
             _, P, A, q_cost, lower, upper, lb, ub = qp_views(self._flat, n, 1 + N_TWIST + n)
             self._tick = TickQP(
                 P,
@@ -2928,7 +2930,7 @@ class _LazyTick:
                 Rows(A, lower, upper),
                 lb,
                 ub,
-                alpha=float(self.alpha),
+                alpha=float(alpha if math.isfinite(alpha) and alpha > 0.0 else DEFAULT_ALPHA),
                 pose_error=self.error,
                 wrench=self.wrench,
                 wrench_limit=float(qp[8]),
@@ -2948,6 +2950,46 @@ class _LazyTick:
 
 class _FusedResult(StepResult):
     """A :class:`StepResult` whose ``problem`` (the tick's ``TickQP``) is built when read."""
+
+    @classmethod
+    def of(
+        cls,
+        qdot: np.ndarray,
+        twist: np.ndarray,
+        status: Status,
+        predicted_wrench: np.ndarray,
+        stiffness: np.ndarray,
+        constraint: Any,
+        problem: Any,
+        solve_time: float,
+        alpha: float,
+        wrench_ratio: float,
+        wrench_bound: float,
+        task_error: float,
+        slack: float,
+        message: str,
+    ) -> _FusedResult:
+        """The result with every field given, its attributes set in one dict update (the
+        dataclass' ``__init__`` costs ~2 µs a tick on the fused path). ``StepResult`` has no
+        ``__post_init__``; ``test_the_fused_result_is_a_step_result`` keeps the two in step."""
+        result = cls.__new__(cls)
+        result.__dict__.update(
+            qdot=qdot,
+            twist=twist,
+            status=status,
+            predicted_wrench=predicted_wrench,
+            stiffness=stiffness,
+            constraint=constraint,
+            _problem=problem,
+            solve_time=solve_time,
+            alpha=alpha,
+            wrench_ratio=wrench_ratio,
+            wrench_bound=wrench_bound,
+            task_error=task_error,
+            slack=slack,
+            message=message,
+        )
+        return result
 
     @property  # type: ignore[override]
     def problem(self) -> TickQP | None:

@@ -9,6 +9,8 @@ with OSQP — while the fused path really runs (it is checked to carry most tick
 from __future__ import annotations
 
 import ctypes
+import dataclasses
+import inspect
 import pickle
 from pathlib import Path
 
@@ -657,3 +659,23 @@ def test_readings_that_crossed_a_process_stay_on_the_fused_path() -> None:
         assert manip.fused.active, k
         assert type(a) is type(b)
         np.testing.assert_array_equal(a.qdot, b.qdot)
+
+
+def test_the_fused_result_is_a_step_result() -> None:
+    """``_FusedResult.of`` sets the dataclass' fields without its ``__init__``: it takes every
+    field of ``StepResult`` by name, in order, and gives what ``StepResult(...)`` gives
+    (``StepResult`` has no ``__post_init__`` it would skip)."""
+    names = [f.name for f in dataclasses.fields(sm.StepResult)]
+    assert list(inspect.signature(fused._FusedResult.of).parameters) == names
+    assert not hasattr(sm.StepResult, "__post_init__")
+    rng = np.random.default_rng(0)
+    values = {name: rng.normal(size=6) for name in names}
+    values.update(status=sm.Status.LIMIT_ACTIVE, constraint=None, problem=None, message="m")
+    for name in ("solve_time", "alpha", "wrench_ratio", "wrench_bound", "task_error", "slack"):
+        values[name] = float(rng.normal())
+    fast, plain = fused._FusedResult.of(**values), sm.StepResult(**values)
+    assert isinstance(fast, sm.StepResult)
+    for name in names:
+        a, b = getattr(fast, name), getattr(plain, name)
+        assert a is b, name
+    assert repr(fast).replace("_FusedResult", "StepResult") == repr(plain)
