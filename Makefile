@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test lint docs clean
+.PHONY: demo test lint docs clean clean-jit
 
 $(BIN)/activate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,5 +29,10 @@ docs: $(BIN)/activate
 test: lint docs
 	$(BIN)/python -m pytest
 
-clean:
+clean: clean-jit
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache docs/_build
+
+# numba's disk cache is keyed by each kernel's own file: a kernel calling one from another file
+# keeps the old code after that file changes.
+clean-jit:
+	find safe_manip -name '*.nbi' -delete -o -name '*.nbc' -delete
