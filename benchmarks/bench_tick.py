@@ -164,7 +164,8 @@ class DaqpFloor:
 
 def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
     """The fused tick's stages, timed inside ``step()`` on the DAQP path: the Pinocchio call,
-    the one compiled call ``fused.advance_daqp`` (``advance``, DAQP's C solve and ``finish``;
+    the one compiled call ``fused.advance_daqp`` (through ``advance_daqp_packed``: ``advance``,
+    DAQP's C solve and ``finish``;
     or, with a daqp whose C structs are not mirrored, ``fused.advance``, ``daqp.solve`` and
     ``fused.finish``), and the rest (the Python around them).
 
@@ -201,12 +202,12 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
         SE3=pin.SE3,
     )
     solver = types.SimpleNamespace(solve=timed(fused._daqp.solve, "DAQP solve (its Python call)"))
-    saved = (fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp)
+    saved = (fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp_packed)
     fused.pin, fused._daqp = kinematics, solver  # type: ignore[assignment]
     fused.advance = timed(fused.advance, "fused.advance")  # type: ignore[assignment]
     fused.finish = timed(fused.finish, "fused.finish")  # type: ignore[assignment]
-    fused.advance_daqp = timed(  # type: ignore[assignment]
-        fused.advance_daqp, "fused.advance_daqp (advance, DAQP's C solve, finish)"
+    fused.advance_daqp_packed = timed(  # type: ignore[assignment]
+        fused.advance_daqp_packed, "fused.advance_daqp (advance, DAQP's C solve, finish)"
     )
     steps: list[int] = []
     gc.collect()
@@ -218,7 +219,7 @@ def stage_breakdown(problem, traj, first: int) -> dict[str, dict[str, float]]:
             steps.append(clock() - t0)
     finally:
         gc.enable()
-        fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp = saved
+        fused.pin, fused._daqp, fused.advance, fused.finish, fused.advance_daqp_packed = saved
     # the stages of the fused ticks (a stage called on a few ticks only — the readable path's,
     # on the ticks handed over — is not one of them)
     medians = {

@@ -64,7 +64,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from . import kernels
 from .estimation import (
@@ -1526,6 +1527,50 @@ def advance_daqp(
     return code, status, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds
 
 
+# The arrays advance_daqp() takes besides the tick's measurements, as one argument.
+
+
+@structref.register
+class _TickArraysType(types.StructRef):
+    def preprocess_fields(self, fields: Any) -> tuple[Any, ...]:
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class TickArrays(structref.StructRefProxy):
+    """The state, constants, outputs and DAQP buffers :func:`advance_daqp` takes, in one
+    argument of :func:`advance_daqp_packed`. numba types every argument of a call from Python
+    (~0.15 µs an array: ~3 µs for advance_daqp's twenty), a struct of references ~1 µs. The
+    arrays are shared, not copied: :class:`FusedState` writes its arrays in place, never
+    replaces them, and so does :class:`FusedTick` its own."""
+
+
+structref.define_proxy(
+    TickArrays,
+    _TickArraysType,
+    # the state (FusedState.arrays), then the constants, the outputs and DAQP's buffers
+    ["F", "ints", "vecs", "mats", "poses", "rings", "meta", "sums"]  # noqa: RUF005
+    + ["c", "qp", "arm", "out", "flags", "notes", "solver"],
+)
+
+
+@njit(cache=True)
+def advance_daqp_packed(
+    address: int,
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    wrench: np.ndarray,
+    qdot: np.ndarray,
+    t: Any,
+) -> tuple[Any, ...]:
+    """:func:`advance_daqp` with its other arrays in ``t``, a :class:`TickArrays`."""
+    return advance_daqp(
+        address, q, R, p, J, wrench, t.F, t.ints, t.vecs, t.mats, t.poses, t.rings, t.meta,
+        t.sums, t.c, t.qp, t.arm, t.out, t.flags, qdot, t.notes, t.solver,
+    )  # fmt: skip
+
+
 # OSQP's one-call tick: what advance_osqp() reports (``report``), for the messages and the
 # workspace's state — the warm solve's (W_) and the cold retry's (R_) outcome: O_* kind, OSQP's
 # status value, its polishing (or the C error code), the verdict S_* and the verification.
@@ -2184,6 +2229,7 @@ class FusedTick:
         if self._daqp and daqp_native.AVAILABLE:
             b = daqp_native.NativeDaqp(N_VARS, 1 + N_TWIST + self._n)
             self._native = (b.problem, b.result, b.x, b.lam, b.sense)
+        self._packed: TickArrays | None = None  # the arrays of advance_daqp_packed, once used
         #: the OSQP workspace whose C solver the one-call tick drives (advance_osqp), if any
         self._osqp: OsqpWorkspace | None = None
         if type(solver) is OsqpWorkspace and solver.is_native:
@@ -2442,15 +2488,18 @@ class FusedTick:
         finish's code, α̂, task error, limit value, flat, slack, the solver's message, its own
         time [s]); the last two only with ``ADVANCE_OK``."""
         s, c = self.state, self.constants
-        head = (q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, self._out)
-        tail = (self._flags, qdot, self._notes)
         if self._native is not None:
+            if self._packed is None:  # (the first one in a process costs ~0.3 s: its type)
+                arrays = (c, self._qp, self._arm_rows, self._out, self._flags, self._notes)
+                self._packed = TickArrays(*s.arrays, *arrays, self._native)
             code, done, _, alpha, task_error, limit_value, _, flat, slack, flag, seconds = (
-                advance_daqp(daqp_native.ADDRESS, *head, *tail, self._native)
+                advance_daqp_packed(daqp_native.ADDRESS, q, R, p, J, wrench, qdot, self._packed)
             )
             message = f"daqp exit flag {flag}" if flag < 1 else ""
             return code, done, alpha, task_error, limit_value, flat, slack, message, seconds
         assert self._osqp is not None
+        head = (q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, self._out)
+        tail = (self._flags, qdot, self._notes)
         solver, fill = self._osqp_buffers()
         code, done, _, alpha, task_error, limit_value, _, flat, slack = advance_osqp(
             *head, *tail, solver, fill, self._osqp_report
