@@ -237,17 +237,25 @@ G_CLASSIFY, G_TRAIL, G_EXPLORING, G_STALE = range(4)
 def log3(R: np.ndarray) -> np.ndarray:
     """Rotation vector φ (3,) with exp(φ) = R: ``pinocchio.log3`` (θ = atan2(sin θ, cos θ); the
     axis from R's symmetric part within 1e-2 rad of π, where the skew part vanishes)."""
+    out = np.empty(3)
+    _log3_into(R, out, 0)
+    return out
+
+
+@njit(cache=True)
+def _log3_into(R: np.ndarray, into: np.ndarray, at: int) -> None:
+    """:func:`log3` written to ``into[at : at + 3]``."""
     a0 = R[2, 1] - R[1, 2]
     a1 = R[0, 2] - R[2, 0]
     a2 = R[1, 0] - R[0, 1]
     c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
     s = 0.5 * math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)  # sin θ
     theta = math.atan2(s, c)  # accurate at 0 and at π, where acos(c) is not
-    out = np.empty(3)
     if theta < math.pi - 1e-2:
         f = 0.5 * (1.0 + theta * theta / 6.0) if theta < 1e-4 else 0.5 * theta / s
-        out[0], out[1], out[2] = f * a0, f * a1, f * a2
-        return out
+        into[at], into[at + 1], into[at + 2] = f * a0, f * a1, f * a2
+        return
+    out = np.empty(3)
     # Near π the skew part vanishes: the axis a from B = (R + Rᵀ)/2 − c I = (1 − c) a aᵀ, by
     # its column k with the largest diagonal entry (B[:, k] = (1 − c) a_k a, no square root of
     # the small components), its sign from what is left of the skew part.
@@ -261,7 +269,7 @@ def log3(R: np.ndarray) -> np.ndarray:
         out[i] = b_ik / ((1.0 - c) * a_k)
     if out[0] * a0 + out[1] * a1 + out[2] * a2 < 0.0:
         out = -out
-    return out * (theta / math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2))
+    into[at : at + 3] = out * (theta / math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2))
 
 
 @njit(cache=True)
@@ -309,8 +317,9 @@ def _small_motion(R: np.ndarray, p: np.ndarray, R_ref: np.ndarray, p_ref: np.nda
     """[p − p_ref; log3(R R_refᵀ)] (6,): :func:`~safe_manip.estimation.small_motion`, and
     :func:`~safe_manip.spatial.pose_error` from the reference to the pose."""
     out = np.empty(6)
-    out[:3] = p - p_ref
-    out[3:] = log3(_mul_t(R, R_ref))
+    for i in range(3):
+        out[i] = p[i] - p_ref[i]
+    _log3_into(_mul_t(R, R_ref), out, 3)
     return out
 
 
@@ -318,8 +327,9 @@ def _small_motion(R: np.ndarray, p: np.ndarray, R_ref: np.ndarray, p_ref: np.nda
 def _increment(new: np.ndarray, old: np.ndarray) -> np.ndarray:
     """:func:`~safe_manip.estimation.motion_increment`: the exact motion from ``old`` to ``new``."""
     out = np.empty(6)
-    out[:3] = new[:3] - old[:3]
-    out[3:] = log3(_mul_t(exp3(new[3:]), exp3(old[3:])))
+    for i in range(3):
+        out[i] = new[i] - old[i]
+    _log3_into(_mul_t(exp3(new[3:]), exp3(old[3:])), out, 3)
     return out
 
 
@@ -393,14 +403,36 @@ def _at(ring: np.ndarray, meta: np.ndarray, r: int, i: int) -> np.ndarray:
 @njit(cache=True)
 def _push(ring: np.ndarray, meta: np.ndarray, r: int, value: np.ndarray) -> None:
     """Append ``value`` to ring r, dropping the oldest entry when full (a deque's maxlen)."""
+    ring[_slot(ring, meta, r)] = value
+
+
+@njit(cache=True)
+def _slot(ring: np.ndarray, meta: np.ndarray, r: int) -> int:
+    """The row of ring r a new entry goes to, taken (the oldest one's when full)."""
     cap = ring.shape[0]
     head, count = meta[r, 0], meta[r, 1]
     if count == cap:
-        ring[head] = value
         meta[r, 0] = (head + 1) % cap
-    else:
-        ring[(head + count) % cap] = value
-        meta[r, 1] = count + 1
+        return head
+    meta[r, 1] = count + 1
+    return (head + count) % cap
+
+
+@njit(cache=True)
+def _push_scalar(ring: np.ndarray, meta: np.ndarray, r: int, value: float) -> None:
+    """:func:`_push` of a one-number entry (no array made for it)."""
+    ring[_slot(ring, meta, r), 0] = value
+
+
+@njit(cache=True)
+def _push_pair(ring: np.ndarray, meta: np.ndarray, r: int, a: np.ndarray, b: np.ndarray) -> None:
+    """:func:`_push` of the entry [a; b] (no array made for it)."""
+    row = ring[_slot(ring, meta, r)]
+    n = a.shape[0]
+    for i in range(n):
+        row[i] = a[i]
+    for i in range(b.shape[0]):
+        row[n + i] = b[i]
 
 
 @njit(cache=True)
@@ -561,7 +593,7 @@ def _estimate(
     vecs[V_POSE_FILTERED] = filtered
     _push(rings[R_RLS_READINGS], meta, R_RLS_READINGS, reading)
     wrench = _average(rings[R_RLS_WRENCH], meta, R_RLS_WRENCH, sums[S_RLS_WRENCH], reading)
-    _push(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, np.concatenate((filtered, wrench)))
+    _push_pair(rings[R_RLS_HISTORY], meta, R_RLS_HISTORY, filtered, wrench)
     lag = int(c[C_RLS_LAG])
     if meta[R_RLS_HISTORY, 1] <= lag:
         return
@@ -695,10 +727,10 @@ def _record_pose(
     R: np.ndarray, p: np.ndarray, path: float, poses: np.ndarray, rings: Rings, meta: np.ndarray
 ) -> None:
     """This tick's pose as the bound and the monitor keep it, and the monitor's path sample."""
-    _push(rings[R_BOUND_POSES], meta, R_BOUND_POSES, np.concatenate((R.ravel(), p)))
+    _push_pair(rings[R_BOUND_POSES], meta, R_BOUND_POSES, R.ravel(), p)
     _set_pose(poses, P_BOUND, R, p)
     _set_pose(poses, P_MONITOR, R, p)
-    _push(rings[R_SAMPLES], meta, R_SAMPLES, np.array([path]))
+    _push_scalar(rings[R_SAMPLES], meta, R_SAMPLES, path)
 
 
 @njit(cache=True)
@@ -814,7 +846,7 @@ def measure(
         for j in range(window):
             mean += _at(rings[R_SAMPLES], meta, R_SAMPLES, j)[0]
         _push(rings[R_READINGS], meta, R_READINGS, wrench)
-        _push(rings[R_MEAN_PATH], meta, R_MEAN_PATH, np.array([mean / window]))
+        _push_scalar(rings[R_MEAN_PATH], meta, R_MEAN_PATH, mean / window)
     vecs[V_LAST_READING] = wrench
     ints[I_HAS_READING] = 1
     F[F_ENERGY] -= 0.5 * _dot(vecs[V_ENERGY_WRENCH] + wrench, motion_e)
@@ -1137,7 +1169,7 @@ def _move(
     achieved, _ = _command(q, J, inverse, twist, budget, arm, c, qdot)
     if c[C_LATENCY] > 0.0:
         moved = _motion_norm(achieved, c[C_LENGTH]) * c[C_DT]
-        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+        _push_scalar(rings[R_PENDING], meta, R_PENDING, moved)
     out[0] = achieved
 
 
@@ -1405,7 +1437,7 @@ def finish(
         return T_NON_FINITE, slack
     if c[C_LATENCY] > 0.0:  # WrenchBound.commit
         moved = _motion_norm(achieved, c[C_LENGTH]) * dt
-        _push(rings[R_PENDING], meta, R_PENDING, np.array([moved]))
+        _push_scalar(rings[R_PENDING], meta, R_PENDING, moved)
     out[0] = achieved
     out[1] = w_plan - _matvec(K, achieved) * dt
 
