@@ -62,6 +62,7 @@ import math
 import time
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 import pinocchio as pin
 from numba import njit, types
@@ -2261,7 +2262,7 @@ class FusedTick:
         if self._daqp and daqp_native.AVAILABLE:
             b = daqp_native.NativeDaqp(N_VARS, 1 + N_TWIST + self._n)
             self._native = (b.problem, b.result, b.x, b.lam, b.sense)
-        self._packed: TickArrays | None = None  # the arrays of advance_daqp_packed, once used
+        self._packed: TickArrays | None = None  # the arrays of advance_daqp_packed
         #: the OSQP workspace whose C solver the one-call tick drives (advance_osqp), if any
         self._osqp: OsqpWorkspace | None = None
         if type(solver) is OsqpWorkspace and solver.is_native:
@@ -2270,6 +2271,27 @@ class FusedTick:
         self._osqp_report = np.zeros(N_OSQP_REPORT)
         self.constants = _constants(manip, self._daqp)
         self._w_max, self._warmup = self.constants.item(C_W_MAX), self.constants.item(C_WARMUP)
+        # Built, and the one-call kernel loaded (or compiled), here rather than at the first
+        # tick that calls it, in the middle of the motion: the first struct in a process is
+        # typed in ~0.3 s, the kernel loads from numba's disk cache in ~0.1 s or compiles in
+        # ~15 s.
+        if self._native is not None:
+            own = (self.constants, self._qp, self._arm_rows, self._out, self._flags, self._notes)
+            self._packed = TickArrays(*self.state.arrays, *own, self._native)
+            self._prepare_one_call()
+
+    def _prepare_one_call(self) -> None:
+        """Load :func:`advance_daqp_packed` for the argument types a tick will give it: the
+        kinematics of the robot's neutral configuration give Pinocchio's layouts."""
+        q = pin.neutral(self._model)
+        J = pin.computeFrameJacobian(
+            self._model, self._data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        placement = pin.updateFramePlacement(self._model, self._data, self._frame)
+        vector = np.zeros(self._n)
+        arguments = (0, vector, placement.rotation, placement.translation, J, np.zeros(6))
+        signature = tuple(numba.typeof(a) for a in (*arguments, vector, self._packed))
+        advance_daqp_packed.compile(signature)
 
     @staticmethod
     def supports(manip: SafeManipulator) -> bool:
@@ -2521,9 +2543,7 @@ class FusedTick:
         time [s]); the last two only with ``ADVANCE_OK``."""
         s, c = self.state, self.constants
         if self._native is not None:
-            if self._packed is None:  # (the first one in a process costs ~0.3 s: its type)
-                arrays = (c, self._qp, self._arm_rows, self._out, self._flags, self._notes)
-                self._packed = TickArrays(*s.arrays, *arrays, self._native)
+            assert self._packed is not None
             code, done, _, alpha, task_error, limit_value, _, flat, slack, flag, seconds = (
                 advance_daqp_packed(daqp_native.ADDRESS, q, R, p, J, wrench, qdot, self._packed)
             )
