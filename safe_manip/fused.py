@@ -2273,25 +2273,34 @@ class FusedTick:
         self._w_max, self._warmup = self.constants.item(C_W_MAX), self.constants.item(C_WARMUP)
         # Built, and the one-call kernel loaded (or compiled), here rather than at the first
         # tick that calls it, in the middle of the motion: the first struct in a process is
-        # typed in ~0.3 s, the kernel loads from numba's disk cache in ~0.1 s or compiles in
+        # typed in ~0.3 s, a kernel loads from numba's disk cache in ~0.1 s or compiles in
         # ~15 s.
         if self._native is not None:
             own = (self.constants, self._qp, self._arm_rows, self._out, self._flags, self._notes)
             self._packed = TickArrays(*self.state.arrays, *own, self._native)
+        if self._native is not None or self._osqp is not None:
             self._prepare_one_call()
 
     def _prepare_one_call(self) -> None:
-        """Load :func:`advance_daqp_packed` for the argument types a tick will give it: the
-        kinematics of the robot's neutral configuration give Pinocchio's layouts."""
+        """Load :func:`advance_daqp_packed` or :func:`advance_osqp` for the argument types a
+        tick will give it: the kinematics of the robot's neutral configuration give
+        Pinocchio's layouts."""
         q = pin.neutral(self._model)
         J = pin.computeFrameJacobian(
             self._model, self._data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         placement = pin.updateFramePlacement(self._model, self._data, self._frame)
-        vector = np.zeros(self._n)
-        arguments = (0, vector, placement.rotation, placement.translation, J, np.zeros(6))
-        signature = tuple(numba.typeof(a) for a in (*arguments, vector, self._packed))
-        advance_daqp_packed.compile(signature)
+        qdot = np.zeros(self._n)
+        kinematics = (qdot, placement.rotation, placement.translation, J, np.zeros(6))
+        if self._native is not None:
+            arguments: tuple[Any, ...] = (0, *kinematics, qdot, self._packed)
+            advance_daqp_packed.compile(tuple(numba.typeof(a) for a in arguments))
+        else:
+            solver, fill = self._osqp_buffers()
+            s, c = self.state, self.constants
+            head = (*kinematics, *s.arrays, c, self._qp, self._arm_rows, self._out)
+            arguments = (*head, self._flags, qdot, self._notes, solver, fill, self._osqp_report)
+            advance_osqp.compile(tuple(numba.typeof(a) for a in arguments))
 
     @staticmethod
     def supports(manip: SafeManipulator) -> bool:

@@ -683,26 +683,36 @@ def test_the_fused_result_is_a_step_result() -> None:
     assert repr(fast).replace("_FusedResult", "StepResult") == repr(plain)
 
 
-@pytest.mark.skipif(not daqp_native.AVAILABLE, reason="this daqp's C structs are not mirrored")
-def test_the_one_call_kernel_is_ready_before_the_first_tick_that_calls_it() -> None:
-    """Constructing the controller loads (or compiles) advance_daqp_packed for the types the
+@pytest.mark.parametrize(
+    ("solver", "kernel", "available"),
+    [
+        ("daqp", "advance_daqp_packed", daqp_native.AVAILABLE),
+        ("osqp", "advance_osqp", osqp_native.AVAILABLE),
+    ],
+)
+def test_the_one_call_kernel_is_ready_before_the_first_tick_that_calls_it(
+    solver: str, kernel: str, available: bool
+) -> None:
+    """Constructing the controller loads (or compiles) the one-call kernel for the types the
     ticks give it, so that the first warm tick does not stall the loop (~0.1 s from the disk
-    cache, ~15 s compiling): the ticks add no signature to the one it prepared."""
+    cache, ~15 s compiling): in a fresh process it is there before any tick, and the ticks add
+    no signature to the one it prepared."""
+    if not available:
+        pytest.skip(f"{solver}'s C API is not mirrored here")
     fresh_process = (
         "import safe_manip as sm; from safe_manip import fused\n"
         "problem = sm.load_problem('problems/triangle_goal_b.toml')\n"
         "robot = problem.make_robot()\n"
-        "config = problem.controller.replace(planning={'solver': 'daqp'})\n"
+        f"config = problem.controller.replace(planning={{'solver': '{solver}'}})\n"
         "sm.SafeManipulator(robot, problem.task_frame(robot) * problem.goal, config)\n"
-        "print(len(fused.advance_daqp_packed.signatures))\n"
+        f"print(len(fused.{kernel}.signatures))\n"
     )
     done = subprocess.run(
         [sys.executable, "-c", fresh_process], capture_output=True, text=True, check=True
     )
     assert done.stdout.split()[-1] == "1"  # loaded at construction, before any tick
-    fresh = _controller(sm.load_problem("problems/triangle_goal_b.toml"), "daqp", fused_tick=True)
-    assert fresh.fused._packed is not None
-    prepared = list(fused.advance_daqp_packed.signatures)
-    manip, _ = _fused_on_goal_b("daqp", 2500)  # past the warm-up: one-call ticks ran
+    _controller(sm.load_problem("problems/triangle_goal_b.toml"), solver, fused_tick=True)
+    prepared = list(getattr(fused, kernel).signatures)
+    manip, _ = _fused_on_goal_b(solver, 2500)  # past the warm-up: one-call ticks ran
     assert manip.fused.state.ints[fused.I_UPDATES] >= manip.fused.constants[fused.C_WARMUP]
-    assert fused.advance_daqp_packed.signatures == prepared
+    assert getattr(fused, kernel).signatures == prepared
