@@ -2285,11 +2285,12 @@ class FusedTick:
         """Load :func:`advance_daqp_packed` or :func:`advance_osqp` for the argument types a
         tick will give it: the kinematics of the robot's neutral configuration give
         Pinocchio's layouts."""
-        q = pin.neutral(self._model)
+        model, data = self._model, self._model.createData()  # (the robot's own data untouched)
+        q = pin.neutral(model)
         J = pin.computeFrameJacobian(
-            self._model, self._data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+            model, data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
-        placement = pin.updateFramePlacement(self._model, self._data, self._frame)
+        placement = pin.updateFramePlacement(model, data, self._frame)
         qdot = np.zeros(self._n)
         kinematics = (qdot, placement.rotation, placement.translation, J, np.zeros(6))
         if self._native is not None:
