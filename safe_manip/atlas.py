@@ -57,6 +57,17 @@ labels as the mean alone on the single-region problems and regions.toml's three 
 the mean alone opened the membrane twice (its K̂ steps by 0.5 within the membrane, then
 continues from there). With ``follow=False`` it is the mean alone, as before.
 
+**Off the control tick's budget.** One update costs 0.4–2.8 ms of numpy calls on 6 × 6
+matrices (the decomposition of up to three K, Eq. 14 against every region, a classification for
+a new region and on every tenth pose of one) — more than a 1 kHz tick. So :meth:`StiffnessAtlas.
+submit` starts an update and :meth:`~StiffnessAtlas.advance` does it one slice at a time (the
+decomposition with the match; a mean's decomposition; each of a classification's three parts),
+in the same order and with the same result as :meth:`~StiffnessAtlas.update`, which is the two
+at once. ``step()`` submits a sample every ``classify_period`` and advances one slice on each
+tick after it; its :class:`~safe_manip.manipulator.StepResult` reports the region of the last
+complete update (:attr:`~StiffnessAtlas.active_so_far`). Reading ``regions``, ``active`` or
+``labels`` completes the pending update first.
+
 What ``follow`` cannot do is tell a lagging estimate's catch-up from a contact change: the
 tracking estimator's K̂ on triangle A is 24–37 % off while it moves and catches up with the
 tripling k_θz in bursts of 0.3–0.85 (Eq. 14's distance between consecutive samples), as large as
@@ -73,8 +84,9 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from ._slices import Steps, run
 from ._validation import as_matrix, as_positive, as_vector
-from .constraints import ConstraintEstimate, classify
+from .constraints import DEFAULT_LIBRARY, ConstraintEstimate, _classify_steps
 from .eigenscrew import AxisThresholds, _invariant_axes
 from .exceptions import InvalidArgumentError
 
@@ -360,8 +372,9 @@ class StiffnessAtlas:
             raise InvalidArgumentError("follow", f"must be True or False, got {follow!r}")
         self.follow = follow
         self.thresholds = AxisThresholds() if thresholds is None else thresholds
-        self.regions: list[Region] = []
-        self.active: Region | None = None
+        self._regions: list[Region] = []
+        self._active: Region | None = None
+        self._pending: Steps[Region | None] | None = None  # an update in slices (submit)
         self._unmatched: list[tuple[pin.SE3, np.ndarray, np.ndarray | None]] = []
         self._pending_screws = np.zeros((6, 0))  # the latest unmatched pose's
         # The screw sets a pose is compared with, all in one pass: the latest unmatched pose's
@@ -371,10 +384,9 @@ class StiffnessAtlas:
         self._recent = _ScrewTable()
 
     def _screws(self, K: np.ndarray, wrench: np.ndarray | None) -> list[np.ndarray]:
-        """The screws Eq. 14 compares of each K of a stack (B, 6, 6) (finite): those of
-        :func:`invariant_eigenscrews`, without their lines."""
-        w = None if wrench is None else as_vector(wrench, "wrench", 6)
-        axes, translational = _invariant_axes(K, w, self.thresholds.length_scale)
+        """The screws Eq. 14 compares of each K of a stack (B, 6, 6) (finite; ``wrench``
+        valid): those of :func:`invariant_eigenscrews`, without their lines."""
+        axes, translational = _invariant_axes(K, wrench, self.thresholds.length_scale)
         gamma_c = self.thresholds.gamma_c
         return [
             _scaled_screws(axes.values[k], axes.vectors[k], float(translational[k]), gamma_c)
@@ -387,10 +399,10 @@ class StiffnessAtlas:
         return stiffness + self.blend * (K - stiffness)
 
     def _screw_sets(self) -> _ScrewTable:
-        if len(self._sets) != 1 + len(self.regions):  # `regions` was changed from outside
-            screws = [self._pending_screws] + [region.screws for region in self.regions]
+        if len(self._sets) != 1 + len(self._regions):  # `regions` was changed from outside
+            screws = [self._pending_screws] + [region.screws for region in self._regions]
             self._sets = _ScrewTable(screws)
-            self._recent = _ScrewTable([region._recent_screws for region in self.regions])
+            self._recent = _ScrewTable([region._recent_screws for region in self._regions])
         return self._sets
 
     def _predicted(self, region: Region, pose: pin.SE3) -> np.ndarray:
@@ -414,6 +426,36 @@ class StiffnessAtlas:
         twist[3:] *= self.thresholds.length_scale
         return twist
 
+    @property
+    def regions(self) -> list[Region]:
+        """The regions found, in order of discovery, after every pose given (pending work
+        done first)."""
+        self.finish()
+        return self._regions
+
+    @regions.setter
+    def regions(self, regions: list[Region]) -> None:
+        self.finish()
+        self._regions = regions
+
+    @property
+    def active(self) -> Region | None:
+        """The region of the last pose given (pending work done first), None while a new one
+        is being confirmed."""
+        self.finish()
+        return self._active
+
+    @property
+    def active_so_far(self) -> Region | None:
+        """The region of the last pose whose update is complete, without doing pending work:
+        what a control tick can report while the update is spread over ticks (:meth:`submit`)."""
+        return self._active
+
+    @property
+    def pending(self) -> bool:
+        """Whether an update given to :meth:`submit` is not complete yet."""
+        return self._pending is not None
+
     def update(
         self, pose: pin.SE3, stiffness: np.ndarray, wrench: np.ndarray | None = None
     ) -> Region | None:
@@ -422,11 +464,55 @@ class StiffnessAtlas:
         Returns:
             The active region after this pose, or None while a new one is being confirmed.
         """
-        K = as_matrix(stiffness, "stiffness", (6, 6))
+        self.submit(pose, stiffness, wrench)
+        self.finish()
+        return self._active
+
+    def submit(
+        self, pose: pin.SE3, stiffness: np.ndarray, wrench: np.ndarray | None = None
+    ) -> None:
+        """Start :meth:`update` on one K, to be done by :meth:`advance` one slice at a time
+        (a decomposition, a match, a classification's part: ≤ ~0.3 ms each) — Algorithm 2
+        spread over the control ticks between two samples rather than ~0.4–2.8 ms on one.
+
+        An update still pending is completed first, so the poses are taken in order, and the
+        arguments are validated here, not in a later slice. Reading :attr:`regions`,
+        :attr:`active` or :attr:`labels` completes the pending work; :attr:`active_so_far`
+        does not.
+        """
+        self.finish()
+        # Copies: the caller may reuse its arrays before the last slice reads them.
+        K = as_matrix(stiffness, "stiffness", (6, 6)).copy()
+        w = None if wrench is None else as_vector(wrench, "wrench", 6).copy()
+        self._pending = self._update_steps(pose.copy(), K, w)
+
+    def advance(self) -> bool:
+        """One slice of the pending update; whether it is complete (True when none was
+        pending)."""
+        if self._pending is None:
+            return True
+        try:
+            next(self._pending)
+        except StopIteration:
+            self._pending = None
+            return True
+        return False
+
+    def finish(self) -> None:
+        """Complete the pending update, if any."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            run(pending)
+
+    def _update_steps(
+        self, pose: pin.SE3, K: np.ndarray, wrench: np.ndarray | None
+    ) -> Steps[Region | None]:
+        """:meth:`update` in slices, on validated arguments; :attr:`active_so_far` changes at
+        its end only."""
         # A pose most often joins the region it was last in: that region's next running mean
         # is decomposed with K in one call (numpy's cost is per call, not per matrix); if the
         # pose joins another region, that one's is decomposed when it does.
-        guess = self.active
+        guess = self._active
         guess_mean = None if guess is None else self._blended(guess.stiffness, K)
         if guess_mean is not None and not np.isfinite(guess_mean).all():
             guess_mean = None  # then the join says so, as it would without the guess
@@ -449,7 +535,7 @@ class StiffnessAtlas:
         counts = sets.counts
         found = sets.all_found(spaces)
         matched = _matches(counts[1:], found[1:], spaces.empty)
-        if self.follow and len(self.regions):
+        if self.follow and len(self._regions):
             recent = self._recent
             if predicted is not None and guess is not None:
                 recent.set(guess.index, screws[-1])
@@ -458,43 +544,50 @@ class StiffnessAtlas:
                 recent.set(guess.index, guess._recent_screws)
         matches = np.flatnonzero(matched)
         if len(matches):  # the first region that matches wins
-            region = self.regions[int(matches[0])]
+            region = self._regions[int(matches[0])]
             if region is guess and guess_mean is not None:
-                self._join(region, pose, guess_mean, screws[1], K, local, wrench)
+                mean, mean_screws = guess_mean, screws[1]
             else:
+                yield
                 mean = as_matrix(self._blended(region.stiffness, K), "K", (6, 6))
                 mean_screws = self._screws(mean[None], wrench)[0]
-                self._join(region, pose, mean, mean_screws, K, local, wrench)
+            yield from self._join(region, pose, mean, mean_screws, K, local, wrench)
             self._unmatched.clear()
-            self.active = region
+            self._active = region
             return region
         if self._unmatched and not _matches(counts[:1], found[:1], spaces.empty)[0]:
             self._unmatched.clear()  # the unmatched poses must agree among themselves
-        self._unmatched.append((pose.copy(), K, wrench))
+        self._unmatched.append((pose, K, wrench))
         self._pending_screws = local
         sets.set(0, local)
         if len(self._unmatched) < self.confirm:
-            self.active = None
+            self._active = None
             return None
         # Enough consecutive poses agree on something new: a new region.
         poses, Ks, wrenches = zip(*self._unmatched, strict=True)
         mean = np.mean(Ks, axis=0)
         last_wrench = wrenches[-1]
+        yield
+        constraint = yield from _classify_steps(
+            as_matrix(mean, "K", (6, 6)), last_wrench, self.thresholds, DEFAULT_LIBRARY
+        )
+        yield
+        mean_screws = self._screws(as_matrix(mean, "K", (6, 6))[None], last_wrench)[0]
         region = Region(
-            index=len(self.regions),
-            constraint=classify(mean, last_wrench, thresholds=self.thresholds),
+            index=len(self._regions),
+            constraint=constraint,
             poses=list(poses),
             stiffness=mean,
-            screws=self._screws(as_matrix(mean, "K", (6, 6))[None], last_wrench)[0],
+            screws=mean_screws,
             recent=K,
             _recent_screws=local,
             _previous=(Ks[-2], poses[-2]) if len(Ks) > 1 else None,
         )
         self._screw_sets().append(region.screws)
         self._recent.append(region._recent_screws)
-        self.regions.append(region)
+        self._regions.append(region)
         self._unmatched.clear()
-        self.active = region
+        self._active = region
         return region
 
     def _join(
@@ -506,12 +599,12 @@ class StiffnessAtlas:
         K: np.ndarray,
         local: np.ndarray,
         wrench: np.ndarray | None,
-    ) -> None:
+    ) -> Steps[None]:
         """``region`` takes the pose: its running mean is now ``stiffness``, with ``screws``; its
         recent K is ``K``, with ``local``."""
         # The previous K, to predict from, only if the stream was in the region just before.
-        region._previous = (region.recent, region.poses[-1]) if region is self.active else None
-        region.poses.append(pose.copy())
+        region._previous = (region.recent, region.poses[-1]) if region is self._active else None
+        region.poses.append(pose)
         region.stiffness = stiffness
         region.screws = screws
         region.recent = K
@@ -519,7 +612,10 @@ class StiffnessAtlas:
         self._screw_sets().set(1 + region.index, region.screws)
         self._recent.set(region.index, local)
         if len(region.poses) % 10 == 0:  # re-classify, decimated
-            region.constraint = classify(region.stiffness, wrench, thresholds=self.thresholds)
+            yield
+            region.constraint = yield from _classify_steps(
+                as_matrix(region.stiffness, "K", (6, 6)), wrench, self.thresholds, DEFAULT_LIBRARY
+            )
 
     @property
     def labels(self) -> list[str]:

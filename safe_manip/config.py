@@ -243,7 +243,8 @@ class EstimatorConfig(_Record):
         probe_rotation: size of each rotational probe motion [rad].
         probe_duration: duration of each probe motion [s] (the paper's dt = 0.4 s).
         classify_period: how often the stiffness estimate is added to the atlas and
-            classified (Algorithm 2) [s]; decimated to keep ``step()`` within its budget.
+            classified (Algorithm 2) [s]; decimated, and each update spread over the ticks
+            that follow, one slice (≤ ~0.3 ms) a tick, to keep ``step()`` within its budget.
     """
 
     kind: str = "rls"

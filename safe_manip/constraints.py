@@ -78,6 +78,7 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
+from ._slices import Steps, run
 from ._validation import as_matrix, as_vector
 from .eigenscrew import (
     AxisClass,
@@ -882,10 +883,24 @@ def classify(
             )
     K = as_matrix(K, "K", (6, 6))
     w = None if wrench is None else as_vector(wrench, "wrench", 6)
-    screws, K_centre = _invariant_eigenscrews(K, w, th.length_scale_in_unit)
+    return run(_classify_steps(K, w, th, entries))
+
+
+def _classify_steps(
+    K: np.ndarray,
+    wrench: np.ndarray | None,
+    thresholds: AxisThresholds,
+    library: Sequence[LibraryConstraint],
+) -> Steps[ConstraintEstimate]:
+    """:func:`classify` on validated arguments, in three slices (see :mod:`._slices`): the
+    decomposition, the translational and rotational axes, the rules."""
+    th = thresholds
+    screws, K_centre = _invariant_eigenscrews(K, wrench, th.length_scale_in_unit)
+    yield
     blocks = BlockAxes.from_stiffness(K_centre, np.asarray(screws.center))
+    yield
     axes = AxisSet.from_screws(screws, th, blocks)
-    matches = [m for m in (entry.match(axes) for entry in entries) if m is not None]
+    matches = [m for m in (entry.match(axes) for entry in library) if m is not None]
     if not matches:
         return ConstraintEstimate(
             "unknown", None, None, 0.0, axes.classes, MappingProxyType({}), screws

@@ -2640,8 +2640,10 @@ class FusedTick:
             if trail:
                 m.trail._trail.append(pose)
             if classify:
-                m.atlas.update(pose, K, w_plan.copy())
-        region = m.atlas.active
+                m.atlas.submit(pose, K, w_plan)
+        if not classify:
+            m.atlas.advance()  # Algorithm 2 one slice a tick, as the readable tick does
+        region = m.atlas.active_so_far
         w_max = self._w_max
         return _Context(
             K,

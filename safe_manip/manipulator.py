@@ -94,7 +94,9 @@ class StepResult:
         predicted_wrench: w⁺ = w_e − K̂ ξ dt expected after the tick (6,) [N, N·m].
         stiffness: the estimate K̂ used this tick (6, 6).
         constraint: the constraint of the active stiffness region
-            (:class:`~safe_manip.constraints.ConstraintEstimate`), None while unknown.
+            (:class:`~safe_manip.constraints.ConstraintEstimate`), None while unknown; as of
+            the atlas' last complete update, which ``step()`` spreads over the few ticks after
+            each sample (:meth:`~safe_manip.atlas.StiffnessAtlas.submit`).
         problem: the tick's QP, a :class:`~safe_manip.planning.TickQP` — a
             ``qpsolvers.Problem`` that any backend can re-solve (None when no QP was posed).
         solve_time: wall time of the solver [s].
@@ -525,10 +527,13 @@ class SafeManipulator:
         self._ticks += 1
         # Algorithm 2, decimated, on settled estimates only (not while K̂ is re-identified
         # after a change: it is between two regions' stiffnesses then and would found a
-        # spurious region).
+        # spurious region); one slice a tick from the next on, the tick reports the last
+        # complete update.
         if self._ticks % self._classify_every == 0 and self.estimator.settled:
-            self.atlas.update(tick.pose, K, tick.w_plan)
-        region = self.atlas.active
+            self.atlas.submit(tick.pose, K, tick.w_plan)
+        else:
+            self.atlas.advance()
+        region = self.atlas.active_so_far
         w_lim = (1.0 - c.planning.safety_margin) * c.safety.w_max
         length = alpha if c.planning.metric == "paper" else c.safety.limit_length
         room = w_lim - weighted_wrench_norm(tick.w_plan, length)

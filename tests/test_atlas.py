@@ -485,3 +485,141 @@ def test_in_an_eigenspace_only_its_value_nearest_lambda_counts(seed, spread, whe
     spaces = _Eigenspaces.of(local, 0.25, 0.0, orthonormal=True)
     table = _ScrewTable([region])
     assert _matches(table.counts, table.all_found(spaces), spaces.empty)[0] == expected
+
+
+# ------------------------------------------------------------------------------------------
+# Algorithm 2 in slices (submit / advance): the same atlas, never more than one costly step a
+# slice, so that step() spreads an update over the ticks after its sample.
+# ------------------------------------------------------------------------------------------
+
+
+def _count_costly(monkeypatch) -> list[int]:
+    """Count in ``calls[0]`` the atlas' costly steps: a decomposition (of the stack a pose is
+    matched with, of a mean), and a classification's three parts — its decomposition, its
+    reading of the translational and rotational axes, its rules."""
+    from safe_manip import atlas, constraints
+
+    calls = [0]
+
+    def counting(original):
+        def counted(*args, **kwargs):
+            calls[0] += 1
+            return original(*args, **kwargs)
+
+        return counted
+
+    monkeypatch.setattr(atlas, "_invariant_axes", counting(atlas._invariant_axes))
+    monkeypatch.setattr(
+        constraints, "_invariant_eigenscrews", counting(constraints._invariant_eigenscrews)
+    )
+    for owner, name in (
+        (constraints.BlockAxes, "from_stiffness"),
+        (constraints.AxisSet, "from_screws"),
+    ):
+        bound = counting(getattr(owner, name))  # bound to the class already
+        monkeypatch.setattr(owner, name, staticmethod(bound))
+    return calls
+
+
+def _regions_state(atlas: StiffnessAtlas):
+    return [
+        (r.index, len(r.poses), r.stiffness.tobytes(), r.screws.tobytes(), r.constraint.kind)
+        for r in atlas.regions
+    ]
+
+
+@pytest.mark.parametrize(("name", "noise"), [("regions", None), ("regions", 1), ("membrane", 2)])
+def test_an_update_in_slices_is_the_update_at_once(name, noise, monkeypatch):
+    """Along a path and back (new regions, joins, re-classifications): submit + advance, one
+    slice at a time, ends every pose where update does, bit for bit; no slice does more than
+    one costly step, and what a tick reports (``active_so_far``) is the last complete
+    update's."""
+    stream = list(_path(sm.load_problem(f"problems/{name}.toml"), n=120, back=True))
+    if noise is not None:
+        stream = list(_noisy(stream, noise))
+    at_once, sliced = StiffnessAtlas(), StiffnessAtlas()
+    calls = _count_costly(monkeypatch)
+    most, slices = 0, []
+    for pose, K, wrench in stream:
+        before = at_once.active
+        expected = at_once.update(pose, K, wrench)
+        sliced.submit(pose, K, wrench)
+        n = 0
+        while True:
+            calls[0] = 0
+            done = sliced.advance()
+            most = max(most, calls[0])
+            n += 1
+            if done:
+                break
+            reported = sliced.active_so_far
+            assert (reported and reported.index) == (before and before.index)
+        slices.append(n)
+        assert (sliced.active_so_far and sliced.active_so_far.index) == (
+            expected and expected.index
+        )
+    assert most == 1  # every costly step in a slice of its own
+    assert max(slices) >= 5  # some updates classified (3 slices) besides matching
+    assert _regions_state(sliced) == _regions_state(at_once)
+    assert sliced.labels == at_once.labels
+
+
+def test_reading_the_atlas_completes_the_pending_update():
+    problem = sm.load_problem("problems/regions.toml")
+    stream = list(_path(problem, n=60))
+    reference, atlas = StiffnessAtlas(), StiffnessAtlas()
+    for pose, K, wrench in stream:
+        reference.update(pose, K, wrench)
+    for pose, K, wrench in stream:
+        atlas.submit(pose, K, wrench)  # the previous update completed first
+        K[:] = np.nan  # the atlas copied its arguments: the caller may reuse them
+        wrench[:] = np.nan
+    assert atlas.pending
+    assert atlas.active is not None
+    assert not atlas.pending
+    assert _regions_state(atlas) == _regions_state(reference)
+    pose, K, wrench = next(_path(problem, n=2))  # (the stream's arrays were overwritten)
+    atlas.submit(pose, K, wrench)
+    assert atlas.pending
+    assert atlas.labels
+    assert not atlas.pending
+
+
+def test_a_bad_stiffness_is_refused_when_submitted_not_in_a_later_slice():
+    atlas = StiffnessAtlas()
+    with pytest.raises(sm.InvalidArgumentError, match="`stiffness`"):
+        atlas.submit(pin.SE3.Identity(), np.full((6, 6), np.inf))
+    with pytest.raises(sm.InvalidArgumentError, match="`wrench`"):
+        atlas.submit(pin.SE3.Identity(), np.eye(6), np.full(6, np.nan))
+    assert not atlas.pending
+    assert atlas.advance()
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_no_tick_of_a_run_does_more_than_one_costly_atlas_step(fused, monkeypatch):
+    """Closed loop on regions.toml (three regions found, each classified): Algorithm 2 never
+    does more than one decomposition or classification part inside one step() — it used to
+    do all of an update on one tick (up to ~2.8 ms) — and still finds the three regions."""
+    problem = sm.load_problem("problems/regions.toml")
+    robot = problem.make_robot()
+    task = problem.task_frame(robot)
+    manip = sm.SafeManipulator(robot, task * problem.goal, problem.controller)
+    if not fused:
+        manip.fused = None
+    calls = _count_costly(monkeypatch)
+    q, most, classified = problem.q0.copy(), 0, 0
+    for _ in range(6000):
+        pose = task.actInv(robot.fk(q))
+        wrench = sm.spatial.rotate_screw(problem.environment.wrench(pose), task.rotation)
+        calls[0] = 0
+        result = manip.step(q, wrench)
+        most = max(most, calls[0])
+        classified += calls[0]
+        if result.status is sm.Status.GOAL_REACHED:
+            break
+        q = q + result.qdot * problem.controller.dt
+    assert result.status is sm.Status.GOAL_REACHED
+    assert (manip.fused is not None) == fused
+    assert classified > 20
+    assert most == 1
+    assert manip.atlas.labels == ["linear_spring", "membrane", "flexible_hinge"]
