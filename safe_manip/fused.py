@@ -34,7 +34,10 @@ but the ticks whose bound asks for the way out. A reading the controller cannot 
 not finite, out of the sensor's range) is held still by :func:`measure` itself, the bound and
 the monitor moving on without it. An estimator wrapped by pass-through wrappers (the
 campaign's wrong estimates) runs :func:`measure` and :func:`plan` apart, so that the wrapper's
-K̂ is read before and after the update, where the readable tick reads it.
+K̂ is read before and after the update, where the readable tick reads it. A tick solver inside
+a pass-through wrapper (``passes_through``, ``inner``, ``intervening``: the campaign's injected
+solver failures) is solved in one compiled call on the ticks the wrapper leaves to it, and
+through the wrapper's ``solve`` from Python on the others.
 
 **One state, two paths.** The readable parts stay the reference, and the path for everything
 else: a tick that leaves the steady state (joint angles out of range, an assumption found
@@ -2254,8 +2257,13 @@ class FusedTick:
         self._flags = np.zeros(4, dtype=np.int64)
         self._notes = np.zeros(6)
         solver = manip.planner.solver  # type: ignore[attr-defined]
+        self._solver: TickSolver = solver  # what a tick solved from Python asks
+        #: a pass-through solver wrapper (e.g. the campaign's injected failures), if any: the
+        #: compiled solve of the solver it wraps runs on the ticks it does not intervene in
+        self._wrapper = solver if getattr(type(solver), "passes_through", False) else None
+        if self._wrapper is not None:
+            solver = self._wrapper.inner
         self._daqp = type(solver) is DaqpWorkspace and not solver.settings and _daqp is not None
-        self._solver: TickSolver = solver
         #: DAQP's C buffers when the whole tick is one compiled call (advance_daqp)
         self._native: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
         self._native = None
@@ -2439,7 +2447,13 @@ class FusedTick:
         if s.probe_loaded:
             return self._probe(q, R, p, J, wrench, qdot)
         warm = ints.item(I_UPDATES) >= self._warmup  # the estimate was ready before this tick
-        if warm and not self._layers and (self._native is not None or self._osqp is not None):
+        wrapper = self._wrapper
+        if (
+            warm
+            and not self._layers
+            and (self._native is not None or self._osqp is not None)
+            and (wrapper is None or not wrapper.intervening)
+        ):
             code, done, alpha, task_error, limit_value, flat, slack, message, seconds = (
                 self._one_call(q, R, p, J, wrench, qdot)
             )
@@ -2494,7 +2508,7 @@ class FusedTick:
             return self._goal(context)
         tick = _LazyTick(flat, n, out[1].copy(), w_plan, alpha, limit_value, self._qp)
         message = ""
-        if self._daqp:
+        if self._daqp and wrapper is None:
             P_y, q_y, rows, up, low, d = daqp_views(flat, n, 1 + N_TWIST + n, k)
             start = time.perf_counter()
             try:

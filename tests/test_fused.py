@@ -204,22 +204,48 @@ def test_fused_tick_with_osqp_agrees_to_its_tolerance(name: str) -> None:
     assert carried > 1000
 
 
-def test_a_failing_solver_wrapper_keeps_the_fused_path() -> None:
-    """Fault wrappers see the tick's TickQP and answer it; the trial stays compiled."""
+@pytest.mark.parametrize(
+    ("inner", "tolerance"),
+    [
+        pytest.param(
+            sm.planning.solvers.DaqpWorkspace,
+            1e-9,
+            marks=pytest.mark.skipif(
+                not daqp_native.AVAILABLE, reason="this daqp's C structs are not mirrored"
+            ),
+        ),
+        pytest.param(
+            sm.planning.OsqpWorkspace,
+            1e-5,
+            marks=pytest.mark.skipif(
+                not osqp_native.AVAILABLE, reason="this OSQP's C API is not mirrored here"
+            ),
+        ),
+    ],
+    ids=["daqp", "osqp"],
+)
+def test_a_failing_solver_wrapper_keeps_the_fused_path(inner, tolerance) -> None:
+    """Fault wrappers see the tick's TickQP and answer it; the trial stays compiled — in one
+    call, the wrapped solver's, on the ticks the wrapper does not fail."""
     path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
     problem = sm.load_problem(path)
     episode = _recording(path, "daqp")
+    solver_name = "daqp" if inner is sm.planning.solvers.DaqpWorkspace else "osqp"
 
     def wrapped(seed: int) -> FailingSolver:
-        solver = FailingSolver(
-            sm.planning.solvers.DaqpWorkspace(), 0.2, np.random.default_rng(seed)
-        )
-        return solver
+        return FailingSolver(inner(), 0.2, np.random.default_rng(seed))
 
     fast_solver, slow_solver = wrapped(3), wrapped(3)
-    fast = _controller(problem, "daqp", fused_tick=True, solver=fast_solver)
-    slow = _controller(problem, "daqp", fused_tick=False, solver=slow_solver)
+    fast = _controller(problem, solver_name, fused_tick=True, solver=fast_solver)
+    slow = _controller(problem, solver_name, fused_tick=False, solver=slow_solver)
     assert fast.fused is not None
+    one_call, calls = fast.fused._one_call, []
+
+    def counted(*args):
+        calls.append(fast_solver.failing)
+        return one_call(*args)
+
+    fast.fused._one_call = counted
     failures = carried = 0
     for k in range(len(episode)):
         for solver in (fast_solver, slow_solver):
@@ -229,9 +255,11 @@ def test_a_failing_solver_wrapper_keeps_the_fused_path() -> None:
         carried += fast.fused.active
         failures += a.status is sm.Status.HOLD_SOLVER_FAILURE
         assert a.status == b.status, k
-        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= tolerance, k
     assert failures > 100
     assert carried > 3000
+    assert len(calls) > 2000  # the ticks the wrapper left alone: one compiled call
+    assert not any(calls)  # the failed ones through its solve()
 
 
 @pytest.mark.parametrize(

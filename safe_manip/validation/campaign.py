@@ -391,8 +391,12 @@ class FailingSolver:
     """A tick solver that fails on the ticks :meth:`before_tick` draws (probability p).
 
     A :class:`~safe_manip.planning.solvers.TickSolver` wrapper and a loop disturbance in one:
-    the draw is made once per tick, whether or not the tick solves a QP.
+    the draw is made once per tick, whether or not the tick solves a QP. A pass-through
+    wrapper (``passes_through``): on the ticks it is not :attr:`intervening` in, its answer is
+    ``inner``'s, so the fused tick runs ``inner``'s compiled solve then.
     """
+
+    passes_through = True
 
     def __init__(self, inner: TickSolver, probability: float, rng: np.random.Generator) -> None:
         self.inner = inner
@@ -407,6 +411,11 @@ class FailingSolver:
                 zero, tick.required_slack(zero), SolveStatus.FAILED, 0.0, False, "injected"
             )
         return self.inner.solve(tick)
+
+    @property
+    def intervening(self) -> bool:
+        """Whether this tick's answer is the injected failure rather than ``inner``'s."""
+        return self.failing
 
     def before_tick(self, loop: ClosedLoop, k: int) -> None:
         self.failing = bool(self.rng.random() < self.probability)
