@@ -69,6 +69,7 @@ from numba import njit, types
 from numba.experimental import structref
 
 from . import kernels
+from .arm import _LIMIT_MARGIN
 from .estimation import (
     EXCITATION_RATE,
     GATE,
@@ -2271,37 +2272,83 @@ class FusedTick:
         self._osqp_report = np.zeros(N_OSQP_REPORT)
         self.constants = _constants(manip, self._daqp)
         self._w_max, self._warmup = self.constants.item(C_W_MAX), self.constants.item(C_WARMUP)
-        # Built, and the one-call kernel loaded (or compiled), here rather than at the first
-        # tick that calls it, in the middle of the motion: the first struct in a process is
-        # typed in ~0.3 s, a kernel loads from numba's disk cache in ~0.1 s or compiles in
-        # ~15 s.
+        # Built, and the kernels loaded (or compiled), here rather than at the first tick that
+        # calls each, with the robot standing or barely moving: the first struct in a process is
+        # typed in ~0.3 s, a kernel loads from numba's disk cache in ~10-100 ms or compiles in
+        # seconds.
         if self._native is not None:
             own = (self.constants, self._qp, self._arm_rows, self._out, self._flags, self._notes)
             self._packed = TickArrays(*self.state.arrays, *own, self._native)
-        if self._native is not None or self._osqp is not None:
-            self._prepare_one_call()
+        self._prepare_kernels()
 
-    def _prepare_one_call(self) -> None:
-        """Load :func:`advance_daqp_packed` or :func:`advance_osqp` for the argument types a
-        tick will give it: the kinematics of the robot's neutral configuration give
-        Pinocchio's layouts."""
+    def _prepare_kernels(self) -> None:
+        """Load (or compile) every kernel the ticks call from Python, for the argument types
+        they will give it: the fused tick's entry points, and the readable tick's (the first
+        tick, and the ones each phase ends on). The kinematics of the robot's neutral
+        configuration give Pinocchio's layouts; the other arguments are the arrays the ticks
+        pass, or arrays made as the ticks make theirs."""
         model, data = self._model, self._model.createData()  # (the robot's own data untouched)
         q = pin.neutral(model)
         J = pin.computeFrameJacobian(
             model, data, q, self._frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         placement = pin.updateFramePlacement(model, data, self._frame)
-        qdot = np.zeros(self._n)
-        kinematics = (qdot, placement.rotation, placement.translation, J, np.zeros(6))
-        if self._native is not None:
-            arguments: tuple[Any, ...] = (0, *kinematics, qdot, self._packed)
-            advance_daqp_packed.compile(tuple(numba.typeof(a) for a in arguments))
+        R, p = placement.rotation, placement.translation
+        n, rows, s, c = self._n, 1 + N_TWIST + self._n, self.state, self.constants
+        F, ints, vecs, mats, poses, rings, meta, sums = s.arrays
+        out, flags, arm, qp, notes = self._out, self._flags, self._arm_rows, self._qp, self._notes
+        qdot, wrench, K, x = np.zeros(n), np.zeros(6), mats[M_K].copy(), np.zeros(N_VARS)
+        budget = 0.0  # (a float a kernel returned)
+        flat = np.zeros(1)  # (plan's flat array, made in the kernel)
+        robot = self.manip.robot
+        calls: list[tuple[Any, tuple[Any, ...]]] = [
+            (measure, (q, R, p, wrench, K, *s.arrays, c, out, flags)),
+            # the tick the warm-up ends on (and every tick through the estimator's wrappers)
+            (plan, (q, R, p, J, K, budget, *s.arrays[:5], c, qp, arm, out, flags)),
+            (finish, (self._daqp, x, S_OPTIMAL, 0.0, False, flat, budget, self._gamma, q, J, arm,
+                      c, budget, False, K, out[0].copy(), rings, meta, out, qdot, notes)),
+            (qp_views, (flat, n, rows)),  # (_LazyTick.problem)
+            # the readable tick's robot.twist_to_qdot(tick.q, ..., jacobian=tick.J)
+            (kernels.damped_inverse, (robot._row_scale_column * J, robot._damping_threshold,
+                                      robot._max_damping)),
+            (kernels.joint_room, (q, qdot, 1.0, self.manip.config.dt, robot._no_motion,
+                                  robot._q_lower, robot._q_upper, robot._v_max, _LIMIT_MARGIN)),
+        ]  # fmt: skip
+        args: tuple[Any, ...]
+        if self.manip.lag_check is not None:
+            args = (q, J, wrench, budget, ints, vecs, rings, meta, c, arm, out, qdot)
+            calls.append((lag_check, args))
+        if self._rls:
+            args = (q, R, p, J, wrench, budget, F, ints, vecs, mats, poses, rings, meta, c, arm)
+            calls.append((warm_up, (*args, out, qdot)))
         else:
+            args = (q, R, p, J, wrench, budget, F, ints, vecs, poses, rings, meta, sums, c, arm)
+            calls.append((probe, (*args, out, qdot)))
+        if c[C_LATENCY] > 0.0:  # (_commit_still)
+            calls.append((_push, (rings[R_PENDING], meta, R_PENDING, np.zeros(1))))
+        if self._daqp:
+            calls.append((daqp_views, (flat, n, rows, rows)))
+        else:  # the tick solver's own solve: _finish checks its answer
+            A, bounds, row = np.zeros((rows, N_VARS)), np.zeros(rows), np.zeros(N_TWIST)
+            args = (A, bounds, bounds, x, x, row, self._gamma, budget, x, 1e-9)
+            calls.append((kernels.verify, args))
+        kinematics = (qdot, R, p, J, wrench)
+        if self._native is not None:
+            calls.append((advance_daqp_packed, (0, *kinematics, qdot, self._packed)))
+        elif self._osqp is not None:
             solver, fill = self._osqp_buffers()
-            s, c = self.state, self.constants
-            head = (*kinematics, *s.arrays, c, self._qp, self._arm_rows, self._out)
-            arguments = (*head, self._flags, qdot, self._notes, solver, fill, self._osqp_report)
-            advance_osqp.compile(tuple(numba.typeof(a) for a in arguments))
+            args = (*kinematics, *s.arrays, c, qp, arm, out, flags, qdot, notes, solver, fill)
+            calls.append((advance_osqp, (*args, self._osqp_report)))
+            ws, b = self._osqp, self._osqp.native
+            assert b is not None
+            # OsqpWorkspace._solve_native: P's values in pattern order, A's in Fortran order
+            P_x, A_x = np.zeros(len(ws._P_rows)), ws._A_dense.ravel(order="F")
+            args = (b.handle, b.csc, b.settings, P_x, b.last_Px, A_x, x, ws._l, ws._u, b.bounds)
+            calls.append((osqp_native.solve_warm, (*args, b.x, b.y, b.info)))
+        else:
+            calls.append((advance, (*kinematics, *s.arrays, c, qp, arm, out, flags)))
+        for kernel, arguments in calls:
+            kernel.compile(tuple(numba.typeof(a) for a in arguments))
 
     @staticmethod
     def supports(manip: SafeManipulator) -> bool:
