@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import inspect
+import json
 import pickle
 import subprocess
 import sys
@@ -716,3 +717,61 @@ def test_the_one_call_kernel_is_ready_before_the_first_tick_that_calls_it(
     manip, _ = _fused_on_goal_b(solver, 2500)  # past the warm-up: one-call ticks ran
     assert manip.fused.state.ints[fused.I_UPDATES] >= manip.fused.constants[fused.C_WARMUP]
     assert getattr(fused, kernel).signatures == prepared
+
+
+# A fresh process: the controller built, then fed the ticks of a file (q, wrench); it prints the
+# package's compiled functions that gained a signature during the ticks, and the phases they went
+# through.
+_FRESH_TICKS = """
+import json, sys
+import numpy as np
+from numba.extending import is_jitted
+import safe_manip as sm
+from safe_manip import fused
+
+path, solver, ticks = sys.argv[1:]
+problem = sm.load_problem(path)
+robot = problem.make_robot()
+config = problem.controller.replace(planning={"solver": solver})
+manip = sm.SafeManipulator(robot, problem.task_frame(robot) * problem.goal, config)
+compiled = {
+    f"{v.py_func.__module__}.{v.py_func.__qualname__}": v
+    for name, module in list(sys.modules.items()) if name.startswith("safe_manip")
+    for v in vars(module).values() if is_jitted(v)
+}
+before = {name: len(f.signatures) for name, f in compiled.items()}
+recorded = np.load(ticks)
+statuses = [manip.step(q, w).status.value for q, w in zip(recorded["q"], recorded["wrench"])]
+print(json.dumps({
+    "gained": sorted(name for name, f in compiled.items() if len(f.signatures) != before[name]),
+    "kernels": len(compiled),
+    "statuses": sorted(set(statuses)),
+    "lag_check_done": bool(manip.lag_check.done),
+    "warm": bool(manip.fused.state.ints[fused.I_UPDATES] >= manip.fused.constants[fused.C_WARMUP]),
+    "fused": bool(manip.fused.active),
+}))
+"""
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_no_tick_of_the_first_phases_loads_or_compiles_a_kernel(solver: str, tmp_path) -> None:
+    """Constructing the controller loads (or compiles) every kernel a tick calls from Python —
+    the fused tick's and the readable tick's — for the types the ticks give it, so that no tick
+    stalls the loop on one (~10-100 ms from numba's disk cache, seconds compiling), least of all
+    the first tick of a phase, with the robot standing or barely moving: in a fresh process,
+    through goal B's lag check, warm-up and first moving ticks, no compiled function of the
+    package gains a signature."""
+    path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
+    episode = _recording(path, "daqp")
+    ticks = tmp_path / "ticks.npz"
+    np.savez(ticks, q=episode.q[:2500], wrench=episode.wrench[:2500])
+    command = [sys.executable, "-c", _FRESH_TICKS, str(path), solver, str(ticks)]
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout.splitlines()[-1])
+    assert seen["kernels"] > 50  # (the package's compiled functions were found)
+    assert seen["lag_check_done"]
+    assert seen["warm"]
+    assert seen["fused"]
+    assert {"probing", "normal"} <= set(seen["statuses"])
+    assert not seen["gained"], f"loaded or compiled during the ticks: {seen['gained']}"
