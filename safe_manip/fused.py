@@ -3043,8 +3043,8 @@ def _osqp_outcome_message(
     """``OsqpWorkspace._solve``'s message for one solve :func:`advance_osqp` reported."""
     if kind == K_C_ERROR:
         return f"osqp's C API failed (code {int(code)})"
-    status = bytes(info[0]["status"]).split(b"\0")[0].decode(errors="replace")
     if kind == K_STATUS:
+        status = bytes(info[0]["status"]).split(b"\0")[0].decode(errors="replace")
         return f"osqp status: {status}"
     message = ""
     if verdict != S_OPTIMAL and why:
