@@ -472,8 +472,10 @@ class StiffnessAtlas:
         self, pose: pin.SE3, stiffness: np.ndarray, wrench: np.ndarray | None = None
     ) -> None:
         """Start :meth:`update` on one K, to be done by :meth:`advance` one slice at a time
-        (a decomposition, a match, a classification's part: ≤ ~0.3 ms each) — Algorithm 2
-        spread over the control ticks between two samples rather than ~0.4–2.8 ms on one.
+        (the decomposition with the match, a mean's decomposition, a classification's three
+        parts: 0.2–0.5 ms each, up to ~0.8 ms in a control loop, whose caches the ticks between
+        two samples have filled with other things) — Algorithm 2 spread over the control ticks
+        after a sample rather than 0.4–2.8 ms on one.
 
         An update still pending is completed first, so the poses are taken in order, and the
         arguments are validated here, not in a later slice. Reading :attr:`regions`,

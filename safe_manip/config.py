@@ -244,7 +244,8 @@ class EstimatorConfig(_Record):
         probe_duration: duration of each probe motion [s] (the paper's dt = 0.4 s).
         classify_period: how often the stiffness estimate is added to the atlas and
             classified (Algorithm 2) [s]; decimated, and each update spread over the ticks
-            that follow, one slice (≤ ~0.3 ms) a tick, to keep ``step()`` within its budget.
+            that follow, one slice (a decomposition, a match or a classification's part) a tick,
+            to keep ``step()`` within its budget.
     """
 
     kind: str = "rls"

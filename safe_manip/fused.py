@@ -2463,14 +2463,20 @@ class FusedTick:
             type(q) is np.ndarray
             and (q.dtype is _FLOAT64 or q.dtype == _FLOAT64)
             and q.shape == (n,)
-            and q.flags.c_contiguous
+            and (q_flags := q.flags).c_contiguous
+            and q_flags.writeable
             and type(wrench) is np.ndarray
             and (wrench.dtype is _FLOAT64 or wrench.dtype == _FLOAT64)
             and wrench.shape == (6,)
-            and wrench.flags.c_contiguous
+            and (w_flags := wrench.flags).c_contiguous
+            and w_flags.writeable
         ):
-            self.store()
-            return None
+            # A float64 array of the right shape that is read-only (a message buffer) or
+            # strided (a column of a log) is another numba type: copied, not compiled for.
+            q, wrench = _tick_array(q, n), _tick_array(wrench, 6)
+            if q is None or wrench is None:  # anything else: the readable tick validates it
+                self.store()
+                return None
         s = self.state
         ints = s.ints
         lag_tick = ints.item(I_LAG_TICK)
@@ -3059,6 +3065,14 @@ def _osqp_outcome_message(
     if code != 1:
         message = message or "osqp: polishing failed, ADMM answer used"
     return message
+
+
+def _tick_array(x: Any, size: int) -> np.ndarray | None:
+    """``x`` as the kernels take it, a writable C-contiguous copy, if it is a float64 array of
+    shape (size,); else None."""
+    if type(x) is np.ndarray and x.dtype == _FLOAT64 and x.shape == (size,):
+        return np.array(x)
+    return None
 
 
 class _Context(NamedTuple):

@@ -692,6 +692,35 @@ def test_readings_that_crossed_a_process_stay_on_the_fused_path() -> None:
         np.testing.assert_array_equal(a.qdot, b.qdot)
 
 
+def _read_only(x: np.ndarray) -> np.ndarray:
+    x = x.copy()
+    x.setflags(write=False)
+    return x
+
+
+def _strided(x: np.ndarray) -> np.ndarray:
+    return np.repeat(x, 2)[::2]  # every other entry of a longer array: a view, not contiguous
+
+
+@pytest.mark.parametrize("make", [_read_only, _strided], ids=["read-only", "strided"])
+def test_a_read_only_or_strided_reading_stays_on_the_fused_path(make) -> None:
+    """A float64 array of the right shape that numba types apart (read-only: a message buffer,
+    ``np.frombuffer``; strided: a column of a log) is copied, not handed to the readable path
+    every tick (~10× slower) nor compiled for in the middle of the motion."""
+    manip, episode = _fused_on_goal_b("daqp", 2500)
+    reference, _ = _fused_on_goal_b("daqp", 2500)
+    signatures = {name: len(getattr(fused, name).signatures) for name in ("advance_daqp_packed",)}
+    for k in range(2500, 2510):
+        q, wrench = make(episode.q[k]), make(episode.wrench[k])
+        assert not (q.flags.writeable and q.flags.c_contiguous)  # the case under test
+        a = manip.step(q, wrench)
+        b = reference.step(episode.q[k], episode.wrench[k])
+        assert manip.fused.active, k
+        assert type(a) is type(b)
+        np.testing.assert_array_equal(a.qdot, b.qdot)
+    assert {n: len(getattr(fused, n).signatures) for n in signatures} == signatures
+
+
 def test_the_fused_result_is_a_step_result() -> None:
     """``_FusedResult.of`` sets the dataclass' fields without its ``__init__``: it takes every
     field of ``StepResult`` by name, in order, and gives what ``StepResult(...)`` gives
