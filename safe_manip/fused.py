@@ -1097,6 +1097,57 @@ def advance(
     return plan(q, R, p, J, mats[M_K], budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags)
 
 
+@njit(cache=True)
+def advance_seen(
+    q: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    wrench: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    vecs: np.ndarray,
+    mats: np.ndarray,
+    poses: np.ndarray,
+    rings: Rings,
+    meta: np.ndarray,
+    sums: np.ndarray,
+    c: np.ndarray,
+    qp: np.ndarray,
+    arm: np.ndarray,
+    out: np.ndarray,
+    flags: np.ndarray,
+    seen: np.ndarray,
+    mapped: bool,
+) -> tuple[Any, ...]:
+    """:func:`advance` with the K̂ the controller sees through pass-through wrappers when
+    ``mapped`` (:meth:`FusedTick._see_through`): ``seen[0]`` before this tick's update (what
+    the lag compensation undoes), and after it seen[1] K̂ seen[2] + seen[3] (what the plan and
+    the answer's checks use), written into ``seen[0]``; else the estimator's own K̂.
+
+    Returns:
+        :func:`advance`'s answer and the K̂ planned with.
+    """
+    if not mapped:
+        code, budget, alpha, task_error, limit_value, k, flat = advance(
+            q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out,
+            flags,
+        )  # fmt: skip
+        return code, budget, alpha, task_error, limit_value, k, flat, mats[M_K]
+    code, budget = measure(
+        q, R, p, wrench, seen[0].copy(), F, ints, vecs, mats, poses, rings, meta, sums, c, out,
+        flags,
+    )  # fmt: skip
+    if code != ADVANCE_OK:
+        return code, 0.0, 0.0, 0.0, 0.0, 0, np.zeros(0), mats[M_K]
+    K = seen[1] @ mats[M_K] @ seen[2] + seen[3]
+    seen[0] = K
+    code, budget, alpha, task_error, limit_value, k, flat = plan(
+        q, R, p, J, K, budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags
+    )
+    return code, budget, alpha, task_error, limit_value, k, flat, K
+
+
 # ---------------------------------------------------------------------------- finish
 
 # Solve outcomes, as finish() codes them (SolveStatus).
@@ -1472,7 +1523,7 @@ def _finish_answer(
     c: np.ndarray,
     budget: float,
     flags: np.ndarray,
-    mats: np.ndarray,
+    K: np.ndarray,
     rings: Rings,
     meta: np.ndarray,
     out: np.ndarray,
@@ -1480,7 +1531,7 @@ def _finish_answer(
     notes: np.ndarray,
 ) -> tuple[int, float]:
     """:func:`finish` on a C solver's raw answer ``x`` (NaN: none), checked in full, after
-    :func:`advance` (``out[5]`` keeps the wrench planned on)."""
+    :func:`advance` (``out[5]`` keeps the wrench planned on; ``K`` the K̂ planned with)."""
     return finish(
         True,
         x,
@@ -1496,7 +1547,7 @@ def _finish_answer(
         c,
         budget,
         flags[G_EXPLORING] == 1,
-        mats[M_K],
+        K,
         out[5].copy(),
         rings,
         meta,
@@ -1530,8 +1581,11 @@ def advance_daqp(
     qdot: np.ndarray,
     notes: np.ndarray,
     solver: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    seen: np.ndarray,
+    mapped: bool,
 ) -> tuple[Any, ...]:
-    """The whole tick after the kinematics in one call: :func:`advance`, DAQP's C solve
+    """The whole tick after the kinematics in one call: :func:`advance` (:func:`advance_seen`
+    with ``seen`` and ``mapped``), DAQP's C solve
     (:func:`~safe_manip.planning.daqp_native.solve`, its buffers in ``solver``: problem,
     result, x, λ, sense) and :func:`finish`.
 
@@ -1543,9 +1597,10 @@ def advance_daqp(
         flat, slack, DAQP's exit flag, its solve time [s]); with a code other than
         ``ADVANCE_OK`` only the first six mean anything.
     """
-    code, budget, alpha, task_error, limit_value, k, flat = advance(
-        q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags
-    )
+    code, budget, alpha, task_error, limit_value, k, flat, K = advance_seen(
+        q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags,
+        seen, mapped,
+    )  # fmt: skip
     out[5] = out[0]
     out[6] = out[1]
     if code != ADVANCE_OK:
@@ -1558,7 +1613,7 @@ def advance_daqp(
     )
     answer = x / d if flag >= 1 else np.full(N_VARS, np.nan)
     status, slack = _finish_answer(
-        answer, flat, limit_value, qp[11], q, J, arm, c, budget, flags, mats, rings, meta, out,
+        answer, flat, limit_value, qp[11], q, J, arm, c, budget, flags, K, rings, meta, out,
         qdot, notes,
     )  # fmt: skip
     return code, status, budget, alpha, task_error, limit_value, k, flat, slack, flag, seconds
@@ -1586,7 +1641,7 @@ structref.define_proxy(
     _TickArraysType,
     # the state (FusedState.arrays), then the constants, the outputs and DAQP's buffers
     ["F", "ints", "vecs", "mats", "poses", "rings", "meta", "sums"]  # noqa: RUF005
-    + ["c", "qp", "arm", "out", "flags", "notes", "solver"],
+    + ["c", "qp", "arm", "out", "flags", "notes", "solver", "seen"],
 )
 
 
@@ -1599,12 +1654,13 @@ def advance_daqp_packed(
     J: np.ndarray,
     wrench: np.ndarray,
     qdot: np.ndarray,
+    mapped: bool,
     t: Any,
 ) -> tuple[Any, ...]:
     """:func:`advance_daqp` with its other arrays in ``t``, a :class:`TickArrays`."""
     return advance_daqp(
         address, q, R, p, J, wrench, t.F, t.ints, t.vecs, t.mats, t.poses, t.rings, t.meta,
-        t.sums, t.c, t.qp, t.arm, t.out, t.flags, qdot, t.notes, t.solver,
+        t.sums, t.c, t.qp, t.arm, t.out, t.flags, qdot, t.notes, t.solver, t.seen, mapped,
     )  # fmt: skip
 
 
@@ -1764,6 +1820,8 @@ def advance_osqp(
     solver: tuple[Any, ...],
     fill: tuple[np.ndarray, ...],
     report: np.ndarray,
+    seen: np.ndarray,
+    mapped: bool,
 ) -> tuple[Any, ...]:
     """The whole tick after the kinematics in one call with the persistent OSQP workspace on
     its C solver: :func:`advance`, ``OsqpWorkspace.solve`` — the QP filled as ``_fill`` fills
@@ -1776,15 +1834,17 @@ def advance_osqp(
             keeps the warm solve's info when it is retried).
         fill: the workspace's A (with the identity rows), l, u, and P's pattern (rows, cols).
         report: (``N_OSQP_REPORT``,) written: the ``O_*`` slots.
+        seen, mapped: the K̂ seen through pass-through wrappers (:func:`advance_seen`).
         The rest: as :func:`advance_daqp`.
 
     Returns:
         (:func:`advance`'s code, :func:`finish`'s code, budget, α̂, task error, limit value, k,
         flat, slack); with a code other than ``ADVANCE_OK`` only the first six mean anything.
     """
-    code, budget, alpha, task_error, limit_value, k, flat = advance(
-        q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags
-    )
+    code, budget, alpha, task_error, limit_value, k, flat, K = advance_seen(
+        q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags,
+        seen, mapped,
+    )  # fmt: skip
     out[5] = out[0]
     out[6] = out[1]
     if code != ADVANCE_OK:
@@ -1826,7 +1886,7 @@ def advance_osqp(
         if kind == K_ANSWER:
             report[O_POLISHED] = 1.0 if error == 1 else 0.0
     done, slack = _finish_answer(
-        x, flat, limit_value, gamma, q, J, arm, c, budget, flags, mats, rings, meta, out, qdot,
+        x, flat, limit_value, gamma, q, J, arm, c, budget, flags, K, rings, meta, out, qdot,
         notes,
     )  # fmt: skip
     return code, done, budget, alpha, task_error, limit_value, k, flat, slack
@@ -2284,9 +2344,12 @@ class FusedTick:
         # calls each, with the robot standing or barely moving: the first struct in a process is
         # typed in ~0.3 s, a kernel loads from numba's disk cache in ~10-100 ms or compiles in
         # seconds.
+        #: the K̂ the controller sees through the estimator's wrappers: before the update, and
+        #: the map A K̂ B + C after it (advance_seen)
+        self._seen = np.zeros((4, 6, 6))
         if self._native is not None:
             own = (self.constants, self._qp, self._arm_rows, self._out, self._flags, self._notes)
-            self._packed = TickArrays(*self.state.arrays, *own, self._native)
+            self._packed = TickArrays(*self.state.arrays, *own, self._native, self._seen)
         self._prepare_kernels()
 
     def _prepare_kernels(self) -> None:
@@ -2342,11 +2405,11 @@ class FusedTick:
             calls.append((kernels.verify, args))
         kinematics = (qdot, R, p, J, wrench)
         if self._native is not None:
-            calls.append((advance_daqp_packed, (0, *kinematics, qdot, self._packed)))
+            calls.append((advance_daqp_packed, (0, *kinematics, qdot, False, self._packed)))
         elif self._osqp is not None:
             solver, fill = self._osqp_buffers()
             args = (*kinematics, *s.arrays, c, qp, arm, out, flags, qdot, notes, solver, fill)
-            calls.append((advance_osqp, (*args, self._osqp_report)))
+            calls.append((advance_osqp, (*args, self._osqp_report, self._seen, False)))
             ws, b = self._osqp, self._osqp.native
             assert b is not None
             # OsqpWorkspace._solve_native: P's values in pattern order, A's in Fortran order
@@ -2501,22 +2564,30 @@ class FusedTick:
             return self._probe(q, R, p, J, wrench, qdot)
         warm = ints.item(I_UPDATES) >= self._warmup  # the estimate was ready before this tick
         wrapper = self._wrapper
+        layers = self._layers
         if (
             warm
-            and not self._layers
             and (self._native is not None or self._osqp is not None)
             and (wrapper is None or not wrapper.intervening)
+            and (not layers or self._see_through())
         ):
             code, done, alpha, task_error, limit_value, flat, slack, message, seconds = (
-                self._one_call(q, R, p, J, wrench, qdot)
+                self._one_call(q, R, p, J, wrench, qdot, bool(layers))
             )
             if code == ADVANCE_READABLE:
                 self.store()
                 return None
             if code >= ADVANCE_BAD_READING:
-                return self._bad_reading(code, wrench, s.mats[M_K].copy())
-            K = s.mats[M_K].copy()
-            self._publish(K)
+                K = self._seen[0].copy() if layers else s.mats[M_K].copy()
+                return self._bad_reading(code, wrench, K)
+            if layers:  # as the two calls below: the wrappers count the update, show K̂
+                self._publish(s.mats[M_K].copy())
+                for layer in layers:
+                    layer.updates += 1
+                K = np.array(self.manip.estimator.stiffness, dtype=float)
+            else:
+                K = s.mats[M_K].copy()
+                self._publish(K)
             w_plan = out[5].copy()
             context = self._context(R, p, K, w_plan, alpha, task_error)
             if code == ADVANCE_GOAL:
@@ -2605,6 +2676,24 @@ class FusedTick:
         )
         return self._conclude(done, slack, raw, message, qdot, tick, solve_time, context)
 
+    def _see_through(self) -> bool:
+        """The K̂ the estimator's pass-through wrappers show, for :func:`advance_seen`, into
+        ``_seen``: what they show now (before this tick's update), and the map A K̂ B + C they
+        apply once they have counted it (``linear_view``, composed innermost first); False
+        (nothing written) if one cannot say."""
+        A, B, C = _EYE6, _EYE6, _ZEROS66
+        for layer in reversed(self._layers):
+            view = getattr(layer, "linear_view", None)
+            mapping = None if view is None else view(layer.updates + 1)
+            if mapping is None:
+                return False
+            A_l, B_l, C_l = mapping
+            A, B, C = A_l @ A, B @ B_l, A_l @ C @ B_l + C_l
+        seen = self._seen
+        seen[0] = self.manip.estimator.stiffness
+        seen[1], seen[2], seen[3] = A, B, C
+        return True
+
     def _one_call(
         self,
         q: np.ndarray,
@@ -2613,16 +2702,19 @@ class FusedTick:
         J: np.ndarray,
         wrench: np.ndarray,
         qdot: np.ndarray,
+        mapped: bool,
     ) -> tuple[int, int, float, float, float, np.ndarray, float, str, float]:
         """The tick after the kinematics as one compiled call, with DAQP's C solve
-        (:func:`advance_daqp`) or the OSQP workspace's (:func:`advance_osqp`): (advance's code,
-        finish's code, α̂, task error, limit value, flat, slack, the solver's message, its own
-        time [s]); the last two only with ``ADVANCE_OK``."""
+        (:func:`advance_daqp`) or the OSQP workspace's (:func:`advance_osqp`), and the K̂ the
+        wrappers show if ``mapped`` (:meth:`_see_through`): (advance's code, finish's code,
+        α̂, task error, limit value, flat, slack, the solver's message, its own time [s]); the
+        last two only with ``ADVANCE_OK``."""
         s, c = self.state, self.constants
         if self._native is not None:
             assert self._packed is not None
+            packed = self._packed
             code, done, _, alpha, task_error, limit_value, _, flat, slack, flag, seconds = (
-                advance_daqp_packed(daqp_native.ADDRESS, q, R, p, J, wrench, qdot, self._packed)
+                advance_daqp_packed(daqp_native.ADDRESS, q, R, p, J, wrench, qdot, mapped, packed)
             )
             message = f"daqp exit flag {flag}" if flag < 1 else ""
             return code, done, alpha, task_error, limit_value, flat, slack, message, seconds
@@ -2631,7 +2723,7 @@ class FusedTick:
         tail = (self._flags, qdot, self._notes)
         solver, fill = self._osqp_buffers()
         code, done, _, alpha, task_error, limit_value, _, flat, slack = advance_osqp(
-            *head, *tail, solver, fill, self._osqp_report
+            *head, *tail, solver, fill, self._osqp_report, self._seen, mapped
         )
         if code != ADVANCE_OK:
             return code, done, alpha, task_error, limit_value, flat, slack, "", 0.0
@@ -3065,6 +3157,12 @@ def _osqp_outcome_message(
     if code != 1:
         message = message or "osqp: polishing failed, ADMM answer used"
     return message
+
+
+_EYE6 = np.eye(6)
+_ZEROS66 = np.zeros((6, 6))
+for _constant in (_EYE6, _ZEROS66):
+    _constant.setflags(write=False)
 
 
 def _tick_array(x: Any, size: int) -> np.ndarray | None:

@@ -31,6 +31,7 @@ from safe_manip.validation.campaign import (
     BlindStiffnessEstimator,
     FailingSolver,
     FixedStiffnessEstimator,
+    RotatedStiffnessEstimator,
     ScaledStiffnessEstimator,
 )
 
@@ -58,25 +59,35 @@ def _recording(path: Path, solver: str) -> sm.Episode:
     return _RECORDINGS[key]
 
 
-def _replay_wrapped(problem, episode, wrap) -> tuple[int, sm.SafeManipulator, sm.SafeManipulator]:
+def _replay_wrapped(
+    problem, episode, wrap, solver: str = "daqp", tolerance: float = 1e-9
+) -> tuple[int, sm.SafeManipulator, sm.SafeManipulator, int]:
     """Feed both controllers, each with ``wrap(its own estimator)``, the recording; check every
-    tick (status, q̇ to 1e-9, the K̂ shown); return (fused ticks, fused, readable)."""
+    tick (status, q̇ to ``tolerance``, the K̂ shown); return (fused ticks, fused, readable, the
+    ticks of one compiled call through the wrappers' view of K̂)."""
 
     def estimator() -> sm.StiffnessEstimator:
         return wrap(sm.estimation.make_estimator(problem.controller))
 
-    fast = _controller(problem, "daqp", fused_tick=True, estimator=estimator())
-    slow = _controller(problem, "daqp", fused_tick=False, estimator=estimator())
+    fast = _controller(problem, solver, fused_tick=True, estimator=estimator())
+    slow = _controller(problem, solver, fused_tick=False, estimator=estimator())
     assert fast.fused is not None
+    one_call, seen = fast.fused._one_call, []
+
+    def counted(*args):
+        seen.append(args[-1])  # mapped
+        return one_call(*args)
+
+    fast.fused._one_call = counted
     carried = 0
     for k in range(len(episode)):
         a = fast.step(episode.q[k], episode.wrench[k])
         b = slow.step(episode.q[k], episode.wrench[k])
         carried += fast.fused.active
         assert a.status == b.status, k
-        assert np.max(np.abs(a.qdot - b.qdot)) <= 1e-9, k
+        assert np.max(np.abs(a.qdot - b.qdot)) <= tolerance, k
         np.testing.assert_allclose(a.stiffness, b.stiffness, rtol=1e-9, atol=1e-9)
-    return carried, fast, slow
+    return carried, fast, slow, sum(seen)
 
 
 def _replay(problem, episode, solver, tol, **kw) -> tuple[int, float]:
@@ -190,7 +201,7 @@ def test_a_wrapped_probe_estimate_keeps_the_fused_path() -> None:
     problem = _probing(sm.load_problem(next(p for p in PROBLEMS if p.stem == "triangle_goal_b")))
     episode = sm.simulate(problem, solver="daqp", stop_at_goal=False)
     wrap = lambda inner: ScaledStiffnessEstimator(inner, 0.1, 500)  # noqa: E731
-    carried, fast, slow = _replay_wrapped(problem, episode, wrap)
+    carried, fast, slow, _ = _replay_wrapped(problem, episode, wrap)
     assert carried > 1000
     assert fast.estimator.updates == slow.estimator.updates
 
@@ -263,23 +274,42 @@ def test_a_failing_solver_wrapper_keeps_the_fused_path(inner, tolerance) -> None
     assert not any(calls)  # the failed ones through its solve()
 
 
+_TILT = pin.exp3(np.array([0.3, -0.2, 0.5]))
+_NEAR_ZERO = 1e-3 * np.diag([1.0, 1.0, 1.0, 1e-3, 1e-3, 1e-3])
+
+
+def _rotated(inner: sm.StiffnessEstimator) -> RotatedStiffnessEstimator:
+    return RotatedStiffnessEstimator(inner, _TILT)
+
+
 @pytest.mark.parametrize(
-    "wrap",
+    ("wrap", "solver"),
     [
-        lambda inner: ScaledStiffnessEstimator(inner, 0.1, 500),
-        lambda inner: BlindStiffnessEstimator(inner, np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.2])),
-        lambda inner: FixedStiffnessEstimator(inner),  # frozen at its first read
+        (lambda inner: ScaledStiffnessEstimator(inner, 0.1, 500), "daqp"),
+        (lambda inner: BlindStiffnessEstimator(inner, np.array([1, 1, 0, 0, 0, 0.2])), "daqp"),
+        (lambda inner: FixedStiffnessEstimator(inner), "daqp"),  # frozen at its first read
+        (lambda inner: FixedStiffnessEstimator(inner, _NEAR_ZERO), "daqp"),
+        (lambda inner: RotatedStiffnessEstimator(inner, _TILT), "daqp"),
+        (lambda inner: ScaledStiffnessEstimator(_rotated(inner), 10.0, 300), "daqp"),
+        pytest.param(
+            lambda inner: ScaledStiffnessEstimator(inner, 0.1, 500),
+            "osqp",
+            marks=pytest.mark.skipif(not osqp_native.AVAILABLE, reason="OSQP's C API"),
+        ),
     ],
-    ids=["scaled", "blind", "frozen"],
+    ids=["scaled", "blind", "frozen", "near-zero", "rotated", "rotated-then-scaled", "osqp"],
 )
-def test_a_wrong_estimate_keeps_the_fused_path(wrap) -> None:
+def test_a_wrong_estimate_keeps_the_fused_path(wrap, solver) -> None:
     """The campaign's estimate faults wrap the RLS: the fused tick runs it and shows the
-    controller the wrapper's K̂, read when the readable tick reads it."""
+    controller the wrapper's K̂, read when the readable tick reads it — in one compiled call
+    (the wrappers' K̂ as the map A K̂ B + C they declare, ``linear_view``) once they can say."""
     path = next(p for p in PROBLEMS if p.stem == "triangle_goal_b")
     problem = sm.load_problem(path)
     episode = _recording(path, "daqp")
-    carried, fast, slow = _replay_wrapped(problem, episode, wrap)
+    tolerance = 1e-9 if solver == "daqp" else 1e-5
+    carried, fast, slow, one_call = _replay_wrapped(problem, episode, wrap, solver, tolerance)
     assert carried > 3000
+    assert one_call > 2000
     assert fast.estimator.updates == slow.estimator.updates
 
 

@@ -158,6 +158,12 @@ class CampaignFileError(SafeManipError):
 # ---------------------------------------------------------------------------- faults
 
 
+_IDENTITY = np.eye(6)
+_ZERO = np.zeros((6, 6))
+for _constant in (_IDENTITY, _ZERO):
+    _constant.setflags(write=False)
+
+
 class WrappedEstimator(StiffnessEstimator):
     """Another estimator, passed through: a base for estimators that falsify its K̂.
 
@@ -183,6 +189,14 @@ class WrappedEstimator(StiffnessEstimator):
     def distort(self, K: np.ndarray) -> np.ndarray:
         """What the controller sees of the wrapped estimate ``K`` (6, 6) (default: ``K``)."""
         return K
+
+    def linear_view(self, updates: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`distort` as K ↦ A K B + C (three (6, 6)) once :attr:`updates` is
+        ``updates``, for the fused tick's compiled call; None if it cannot say (a subclass that
+        overrides only :meth:`distort`: the fused tick then asks :attr:`stiffness`)."""
+        if type(self).distort is WrappedEstimator.distort:
+            return _IDENTITY, _IDENTITY, _ZERO
+        return None
 
     @property
     def ready(self) -> bool:
@@ -248,10 +262,17 @@ class ScaledStiffnessEstimator(WrappedEstimator):
     @property
     def scaling(self) -> bool:
         """Whether the estimate is scaled this tick."""
-        return self.duration is None or self.updates < self.duration
+        return self._scales(self.updates)
+
+    def _scales(self, updates: int) -> bool:
+        return self.duration is None or updates < self.duration
 
     def distort(self, K: np.ndarray) -> np.ndarray:
         return self.factor * K if self.scaling else K
+
+    def linear_view(self, updates: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        scale = self.factor * _IDENTITY if self._scales(updates) else _IDENTITY
+        return scale, _IDENTITY, _ZERO
 
 
 class BlindStiffnessEstimator(WrappedEstimator):
@@ -273,6 +294,9 @@ class BlindStiffnessEstimator(WrappedEstimator):
     def distort(self, K: np.ndarray) -> np.ndarray:
         return K @ self.projector
 
+    def linear_view(self, updates: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return _IDENTITY, self.projector, _ZERO
+
 
 class RotatedStiffnessEstimator(WrappedEstimator):
     """An estimate whose eigenvectors are rotated: B K̂ Bᵀ with B = diag(R, R).
@@ -288,6 +312,11 @@ class RotatedStiffnessEstimator(WrappedEstimator):
 
     def distort(self, K: np.ndarray) -> np.ndarray:
         return rotate_stiffness(K, self.rotation)
+
+    def linear_view(self, updates: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        B = np.zeros((6, 6))
+        B[:3, :3] = B[3:, 3:] = self.rotation
+        return B, B.T.copy(), _ZERO
 
 
 class FixedStiffnessEstimator(WrappedEstimator):
@@ -307,6 +336,9 @@ class FixedStiffnessEstimator(WrappedEstimator):
         if self.fixed is None:
             self.fixed = K.copy()
         return self.fixed
+
+    def linear_view(self, updates: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        return None if self.fixed is None else (_ZERO, _ZERO, self.fixed)
 
 
 #: Builds the element to add mid-run from the object pose (task frame) at that moment.
