@@ -167,7 +167,8 @@ def instrumented(manip: sm.SafeManipulator, timer: StageTimer) -> Iterator[list[
         (manip.estimator, "excitation_twist", "excitation"),
         (manip, "_psd_part", "psd_part"),
         (getattr(manip, "_workspace", None), "solve", "solve"),
-        (manip.atlas, "update", "atlas"),
+        (manip.atlas, "submit", "atlas"),  # Algorithm 2, one slice a tick
+        (manip.atlas, "advance", "atlas"),
     ]
     patched: list[tuple[object, str]] = []
     wrapped: list[str] = []

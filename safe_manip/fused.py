@@ -1128,20 +1128,19 @@ def advance_seen(
     Returns:
         :func:`advance`'s answer and the K̂ planned with.
     """
-    if not mapped:
-        code, budget, alpha, task_error, limit_value, k, flat = advance(
-            q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out,
-            flags,
-        )  # fmt: skip
-        return code, budget, alpha, task_error, limit_value, k, flat, mats[M_K]
+    # One call site of measure() and of plan() each: the kernel inlines its callees, and with
+    # two (a branch for each case) the DAQP tick's kernel took ~4 µs longer (measured).
+    K_lag = seen[0].copy() if mapped else mats[M_K].copy()
     code, budget = measure(
-        q, R, p, wrench, seen[0].copy(), F, ints, vecs, mats, poses, rings, meta, sums, c, out,
-        flags,
-    )  # fmt: skip
+        q, R, p, wrench, K_lag, F, ints, vecs, mats, poses, rings, meta, sums, c, out, flags
+    )
     if code != ADVANCE_OK:
         return code, 0.0, 0.0, 0.0, 0.0, 0, np.zeros(0), mats[M_K]
-    K = seen[1] @ mats[M_K] @ seen[2] + seen[3]
-    seen[0] = K
+    if mapped:
+        K = seen[1] @ mats[M_K] @ seen[2] + seen[3]
+        seen[0] = K
+    else:
+        K = mats[M_K]
     code, budget, alpha, task_error, limit_value, k, flat = plan(
         q, R, p, J, K, budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags
     )
