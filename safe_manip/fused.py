@@ -2587,12 +2587,13 @@ class FusedTick:
             else:
                 K = s.mats[M_K].copy()
                 self._publish(K)
-            w_plan = out[5].copy()
+            rows = out.copy()  # one copy for the twist, w⁺, the wrench planned on, the error
+            w_plan = rows[5]
             context = self._context(R, p, K, w_plan, alpha, task_error)
             if code == ADVANCE_GOAL:
                 return self._goal(context)
-            tick = _LazyTick(flat, n, out[6].copy(), w_plan, alpha, limit_value, self._qp)
-            return self._conclude(done, slack, True, message, qdot, tick, seconds, context)
+            tick = _LazyTick(flat, n, rows[6], w_plan, alpha, limit_value, self._qp)
+            return self._conclude(done, slack, True, message, qdot, tick, seconds, context, rows)
         if warm and not self._layers:
             answer = advance(q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, out, flags)
             if answer[0] == ADVANCE_READABLE:
@@ -2799,9 +2800,10 @@ class FusedTick:
                 m.trail._trail.append(pose)
             if classify:
                 m.atlas.submit(pose, K, w_plan)
+        atlas = m.atlas
         if not classify:
-            m.atlas.advance()  # Algorithm 2 one slice a tick, as the readable tick does
-        region = m.atlas.active_so_far
+            atlas.advance()  # Algorithm 2 one slice a tick, as the readable tick does
+        region = atlas.active_so_far
         w_max = self._w_max
         return _Context(
             K,
@@ -2838,8 +2840,10 @@ class FusedTick:
         tick: _LazyTick,
         solve_time: float,
         t: _Context,
+        rows: np.ndarray | None = None,
     ) -> StepResult:
-        """The tick's result from :func:`finish`'s code and notes."""
+        """The tick's result from :func:`finish`'s code and notes; ``rows``, a copy of the
+        outputs finish wrote (else copied here)."""
         why, violation, excess, solve_scale, budget_scale, plan_scale = self._notes.tolist()
         if raw and why:
             reason = (
@@ -2874,12 +2878,15 @@ class FusedTick:
             message = message or f"twist scaled by {budget_scale:.6g} into the safety budget"
         if plan_scale:
             message = message or f"achieved twist scaled by {plan_scale:.3g} to respect the limit"
-        out = self._out
+        if rows is None:
+            twist, predicted = self._out[0].copy(), self._out[1].copy()
+        else:
+            twist, predicted = rows[0], rows[1]
         return _FusedResult.of(
             qdot,
-            out[0].copy(),
+            twist,
             _STATUSES[done],
-            out[1].copy(),
+            predicted,
             t.K.copy(),
             t.constraint,
             tick,
