@@ -61,12 +61,18 @@ def as_positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
     return x
 
 
+def _det3(R: np.ndarray) -> float:
+    """det R (3, 3) by cofactors: a sixth of ``np.linalg.det``'s cost on one 3 × 3."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
+
+
 def as_rotation(value: Any, name: str, tol: float = 1e-6) -> np.ndarray:
     """Return ``value`` as a proper rotation matrix (orthonormal, det +1) or raise."""
     R = as_matrix(value, name, (3, 3))
     # = np.allclose(RᵀR, I, atol=tol) (its rtol 1e-5 included) at a third of the cost
     deviation = np.abs(R.T @ R - _EYE3)
-    if not (deviation <= tol + 1e-5 * _EYE3).all() or np.linalg.det(R) < 0.0:
+    if not (deviation <= tol + 1e-5 * _EYE3).all() or _det3(R) < 0.0:
         raise InvalidArgumentError(name, "must be a rotation matrix (orthonormal, det = +1)")
     return R
 

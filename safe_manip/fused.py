@@ -2356,7 +2356,19 @@ class FusedTick:
         they will give it: the fused tick's entry points, and the readable tick's (the first
         tick, and the ones each phase ends on). The kinematics of the robot's neutral
         configuration give Pinocchio's layouts; the other arguments are the arrays the ticks
-        pass, or arrays made as the ticks make theirs."""
+        pass, or arrays made as the ticks make theirs. Once per configuration and process:
+        typing the arguments is most of its cost (~5 ms, once a kernel is loaded), and the
+        types depend on which kernels a configuration calls, not on its robot or sizes."""
+        key = (
+            self._daqp,
+            self._native is not None,
+            self._osqp is not None,
+            self.manip.lag_check is not None,
+            self._rls,
+            self.constants.item(C_LATENCY) > 0.0,
+        )
+        if key in _PREPARED:
+            return
         model, data = self._model, self._model.createData()  # (the robot's own data untouched)
         q = pin.neutral(model)
         J = pin.computeFrameJacobian(
@@ -2419,6 +2431,7 @@ class FusedTick:
             calls.append((advance, (*kinematics, *s.arrays, c, qp, arm, out, flags)))
         for kernel, arguments in calls:
             kernel.compile(tuple(numba.typeof(a) for a in arguments))
+        _PREPARED.add(key)
 
     @staticmethod
     def supports(manip: SafeManipulator) -> bool:
@@ -3164,6 +3177,9 @@ def _osqp_outcome_message(
         message = message or "osqp: polishing failed, ADMM answer used"
     return message
 
+
+#: The configurations whose kernels this process has prepared (FusedTick._prepare_kernels).
+_PREPARED: set[tuple[bool, ...]] = set()
 
 _EYE6 = np.eye(6)
 _ZEROS66 = np.zeros((6, 6))

@@ -161,10 +161,15 @@ class SpringEnvironment:
         """Whether the compiled kernels evaluate this environment."""
         return self.packed() is not None
 
-    def evaluate(self, pose: pin.SE3) -> EnvironmentState:
+    def evaluate(self, pose: pin.SE3, *, check: bool = True) -> EnvironmentState:
         """The summed wrench and stiffness and each element's energy and force at ``pose``,
-        in one pass (compiled for the shipped element kinds)."""
-        as_se3(pose, "pose")
+        in one pass (compiled for the shipped element kinds).
+
+        ``check=False`` skips the validation of ``pose``, as for :meth:`states`: for a caller
+        whose poses are valid by construction (``pin.exp3`` of a path, forward kinematics).
+        """
+        if check:
+            as_se3(pose, "pose")
         packed = self.packed()
         if packed is not None:
             return EnvironmentState(

@@ -781,7 +781,8 @@ def _path_peak(
 ) -> float:
     """max ‖Γ w‖ = ‖[f; m/L]‖ [N] along the straight path."""
     return max(
-        weighted_wrench_norm(environment.wrench(pose), length) for pose in _path(goal, samples)
+        weighted_wrench_norm(environment.evaluate(pose, check=False).wrench, length)
+        for pose in _path(goal, samples)  # (SE3s made from exp3: valid)
     )
 
 
@@ -791,7 +792,11 @@ def path_stiffness(
     """max ‖Γ K Γ‖₂ [N/m] along the straight path: what ``stiffness_bound`` must cover."""
     weights = np.array([1.0, 1.0, 1.0, 1.0 / length, 1.0 / length, 1.0 / length])
     return max(
-        float(np.linalg.norm(weights[:, None] * environment.stiffness(pose) * weights, 2))
+        float(
+            np.linalg.norm(
+                weights[:, None] * environment.evaluate(pose, check=False).stiffness * weights, 2
+            )
+        )
         for pose in _path(goal, samples)
     )
 
