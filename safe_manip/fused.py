@@ -1071,62 +1071,16 @@ def advance(
     arm: np.ndarray,
     out: np.ndarray,
     flags: np.ndarray,
-) -> tuple[Any, ...]:
-    """:func:`measure` then :func:`plan` in one call, with the estimator's own K̂ (no wrapper):
-    :func:`plan`'s answer, or ``ADVANCE_READABLE`` with nothing changed."""
-    code, budget = measure(
-        q,
-        R,
-        p,
-        wrench,
-        mats[M_K].copy(),
-        F,
-        ints,
-        vecs,
-        mats,
-        poses,
-        rings,
-        meta,
-        sums,
-        c,
-        out,
-        flags,
-    )
-    if code != ADVANCE_OK:
-        return code, 0.0, 0.0, 0.0, 0.0, 0, np.zeros(0)
-    return plan(q, R, p, J, mats[M_K], budget, F, ints, vecs, mats, poses, c, qp, arm, out, flags)
-
-
-@njit(cache=True)
-def advance_seen(
-    q: np.ndarray,
-    R: np.ndarray,
-    p: np.ndarray,
-    J: np.ndarray,
-    wrench: np.ndarray,
-    F: np.ndarray,
-    ints: np.ndarray,
-    vecs: np.ndarray,
-    mats: np.ndarray,
-    poses: np.ndarray,
-    rings: Rings,
-    meta: np.ndarray,
-    sums: np.ndarray,
-    c: np.ndarray,
-    qp: np.ndarray,
-    arm: np.ndarray,
-    out: np.ndarray,
-    flags: np.ndarray,
     seen: np.ndarray,
     mapped: bool,
 ) -> tuple[Any, ...]:
-    """:func:`advance` with the K̂ the controller sees through pass-through wrappers when
-    ``mapped`` (:meth:`FusedTick._see_through`): ``seen[0]`` before this tick's update (what
-    the lag compensation undoes), and after it seen[1] K̂ seen[2] + seen[3] (what the plan and
-    the answer's checks use), written into ``seen[0]``; else the estimator's own K̂.
+    """:func:`measure` then :func:`plan` in one call: :func:`plan`'s answer and the K̂ planned
+    with, or ``ADVANCE_READABLE`` with nothing changed.
 
-    Returns:
-        :func:`advance`'s answer and the K̂ planned with.
+    The K̂ is the estimator's own, or with ``mapped`` the one the controller sees through
+    pass-through wrappers (:meth:`FusedTick._see_through`): ``seen[0]`` before this tick's
+    update (what the lag compensation undoes), and after it seen[1] K̂ seen[2] + seen[3] (what
+    the plan and the answer's checks use), written into ``seen[0]``.
     """
     # One call site of measure() and of plan() each: the kernel inlines its callees, and with
     # two (a branch for each case) the DAQP tick's kernel took ~4 µs longer (measured).
@@ -1583,8 +1537,8 @@ def advance_daqp(
     seen: np.ndarray,
     mapped: bool,
 ) -> tuple[Any, ...]:
-    """The whole tick after the kinematics in one call: :func:`advance` (:func:`advance_seen`
-    with ``seen`` and ``mapped``), DAQP's C solve
+    """The whole tick after the kinematics in one call: :func:`advance` (with ``seen`` and
+    ``mapped``), DAQP's C solve
     (:func:`~safe_manip.planning.daqp_native.solve`, its buffers in ``solver``: problem,
     result, x, λ, sense) and :func:`finish`.
 
@@ -1596,7 +1550,7 @@ def advance_daqp(
         flat, slack, DAQP's exit flag, its solve time [s]); with a code other than
         ``ADVANCE_OK`` only the first six mean anything.
     """
-    code, budget, alpha, task_error, limit_value, k, flat, K = advance_seen(
+    code, budget, alpha, task_error, limit_value, k, flat, K = advance(
         q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags,
         seen, mapped,
     )  # fmt: skip
@@ -1833,14 +1787,14 @@ def advance_osqp(
             keeps the warm solve's info when it is retried).
         fill: the workspace's A (with the identity rows), l, u, and P's pattern (rows, cols).
         report: (``N_OSQP_REPORT``,) written: the ``O_*`` slots.
-        seen, mapped: the K̂ seen through pass-through wrappers (:func:`advance_seen`).
+        seen, mapped: the K̂ seen through pass-through wrappers (:func:`advance`).
         The rest: as :func:`advance_daqp`.
 
     Returns:
         (:func:`advance`'s code, :func:`finish`'s code, budget, α̂, task error, limit value, k,
         flat, slack); with a code other than ``ADVANCE_OK`` only the first six mean anything.
     """
-    code, budget, alpha, task_error, limit_value, k, flat, K = advance_seen(
+    code, budget, alpha, task_error, limit_value, k, flat, K = advance(
         q, R, p, J, wrench, F, ints, vecs, mats, poses, rings, meta, sums, c, qp, arm, out, flags,
         seen, mapped,
     )  # fmt: skip
@@ -2344,7 +2298,7 @@ class FusedTick:
         # typed in ~0.3 s, a kernel loads from numba's disk cache in ~10-100 ms or compiles in
         # seconds.
         #: the K̂ the controller sees through the estimator's wrappers: before the update, and
-        #: the map A K̂ B + C after it (advance_seen)
+        #: the map A K̂ B + C after it (advance)
         self._seen = np.zeros((4, 6, 6))
         if self._native is not None:
             own = (self.constants, self._qp, self._arm_rows, self._out, self._flags, self._notes)
@@ -2428,7 +2382,8 @@ class FusedTick:
             args = (b.handle, b.csc, b.settings, P_x, b.last_Px, A_x, x, ws._l, ws._u, b.bounds)
             calls.append((osqp_native.solve_warm, (*args, b.x, b.y, b.info)))
         else:
-            calls.append((advance, (*kinematics, *s.arrays, c, qp, arm, out, flags)))
+            args = (*kinematics, *s.arrays, c, qp, arm, out, flags, self._seen, False)
+            calls.append((advance, args))
         for kernel, arguments in calls:
             kernel.compile(tuple(numba.typeof(a) for a in arguments))
         _PREPARED.add(key)
@@ -2608,7 +2563,8 @@ class FusedTick:
             tick = _LazyTick(flat, n, rows[6], w_plan, alpha, limit_value, self._qp)
             return self._conclude(done, slack, True, message, qdot, tick, seconds, context, rows)
         if warm and not self._layers:
-            answer = advance(q, R, p, J, wrench, *s.arrays, c, self._qp, self._arm_rows, out, flags)
+            arrays = (c, self._qp, self._arm_rows, out, flags, self._seen)
+            answer = advance(q, R, p, J, wrench, *s.arrays, *arrays, False)[:7]
             if answer[0] == ADVANCE_READABLE:
                 self.store()
                 return None
@@ -2690,7 +2646,7 @@ class FusedTick:
         return self._conclude(done, slack, raw, message, qdot, tick, solve_time, context)
 
     def _see_through(self) -> bool:
-        """The K̂ the estimator's pass-through wrappers show, for :func:`advance_seen`, into
+        """The K̂ the estimator's pass-through wrappers show, for :func:`advance`, into
         ``_seen``: what they show now (before this tick's update), and the map A K̂ B + C they
         apply once they have counted it (``linear_view``, composed innermost first); False
         (nothing written) if one cannot say."""
