@@ -2311,7 +2311,7 @@ class FusedTick:
         tick, and the ones each phase ends on). The kinematics of the robot's neutral
         configuration give Pinocchio's layouts; the other arguments are the arrays the ticks
         pass, or arrays made as the ticks make theirs. Once per configuration and process:
-        typing the arguments is most of its cost (~5 ms, once a kernel is loaded), and the
+        typing the arguments is most of its cost (~4 ms, once the kernels are loaded), and the
         types depend on which kernels a configuration calls, not on its robot or sizes."""
         key = (
             self._daqp,
