@@ -57,16 +57,19 @@ labels as the mean alone on the single-region problems and regions.toml's three 
 the mean alone opened the membrane twice (its K̂ steps by 0.5 within the membrane, then
 continues from there). With ``follow=False`` it is the mean alone, as before.
 
-**Off the control tick's budget.** One update costs 0.4–2.8 ms of numpy calls on 6 × 6
+**Off the control tick's budget.** One update cost 0.4–2.8 ms of numpy calls on 6 × 6
 matrices (the decomposition of up to three K, Eq. 14 against every region, a classification for
-a new region and on every tenth pose of one) — more than a 1 kHz tick. So :meth:`StiffnessAtlas.
-submit` starts an update and :meth:`~StiffnessAtlas.advance` does it one slice at a time (the
-decomposition with the match; a mean's decomposition; each of a classification's three parts),
-in the same order and with the same result as :meth:`~StiffnessAtlas.update`, which is the two
-at once. ``step()`` submits a sample every ``classify_period`` and advances one slice on each
-tick after it; its :class:`~safe_manip.manipulator.StepResult` reports the region of the last
-complete update (:attr:`~StiffnessAtlas.active_so_far`). Reading ``regions``, ``active`` or
-``labels`` completes the pending update first.
+a new region and on every tenth pose of one) — more than a 1 kHz tick. The decomposition and
+Eq. 14 run compiled (:mod:`~safe_manip.atlas_kernels`: the same numbers to rounding, tested
+against numpy's), which takes a match from ~390 to ~105 µs; the classification stays numpy. And
+:meth:`StiffnessAtlas.submit` starts an update and :meth:`~StiffnessAtlas.advance` does it one
+slice at a time (the decomposition with the match; a mean's decomposition; each of a
+classification's three parts), in the same order and with the same result as
+:meth:`~StiffnessAtlas.update`, which is the two at once. ``step()`` submits a sample every
+``classify_period`` and advances one slice on each tick after it; its
+:class:`~safe_manip.manipulator.StepResult` reports the region of the last complete update
+(:attr:`~StiffnessAtlas.active_so_far`). Reading ``regions``, ``active`` or ``labels``
+completes the pending update first.
 
 What ``follow`` cannot do is tell a lagging estimate's catch-up from a contact change: the
 tracking estimator's K̂ on triangle A is 24–37 % off while it moves and catches up with the
@@ -84,19 +87,34 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from . import atlas_kernels
 from ._slices import Steps, run
 from ._validation import as_matrix, as_positive, as_vector
 from .constraints import DEFAULT_LIBRARY, ConstraintEstimate, _classify_steps
 from .eigenscrew import AxisThresholds, _invariant_axes
 from .exceptions import InvalidArgumentError
 
+_NO_WRENCH = np.zeros(6)
+_NO_WRENCH.setflags(write=False)
 
-def _scaled_screws(
-    values: np.ndarray, vectors: np.ndarray, translational_stiffness: float, gamma_c: float
-) -> np.ndarray:
-    """λ-scaled eigenscrews (6, n) of the significant (non-free) axes."""
-    keep = values >= gamma_c * max(translational_stiffness, 1e-12)
-    return vectors[:, keep] * values[keep]
+
+def _stack_axes(
+    K: np.ndarray, wrench: np.ndarray | None, length_scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`~safe_manip.eigenscrew.invariant_eigenscrews`' values (B, 6), unit vectors
+    (B, 6, 6) and translational stiffness (B,) of each K of a stack (B, 6, 6), without the
+    lines: compiled (:func:`atlas_kernels.invariant_axes`), in numpy for a K whose centre of
+    stiffness is not unique."""
+    # Fresh C-ordered, writable float64 arrays: the one signature the kernel is prepared for.
+    stack = np.array(K, dtype=float, order="C")
+    w = np.array(_NO_WRENCH if wrench is None else wrench, dtype=float)
+    values, vectors, _, k_ref, unique = atlas_kernels.invariant_axes(
+        stack, w, wrench is not None, float(length_scale)
+    )
+    if unique:
+        return values, vectors, k_ref
+    axes, k_ref = _invariant_axes(stack, wrench, length_scale)
+    return np.ascontiguousarray(axes.values), np.ascontiguousarray(axes.vectors), k_ref
 
 
 def screws_match(region: np.ndarray, local: np.ndarray, gamma: float, floor: float = 0.0) -> bool:
@@ -146,28 +164,14 @@ class _Eigenspaces(NamedTuple):
         screws already are an orthonormal basis of its eigenspace; otherwise each group's is
         made one.
         """
-        norms = np.einsum("ij,ij->j", local, local)
-        kept = np.flatnonzero(norms > 0.0)
-        values = np.sqrt(norms[kept])
-        order = np.argsort(values)
-        values = values[order]
-        basis = local[:, kept[order]] / values
-        sorted_values = values.tolist()
-        n = len(sorted_values)
-        scale = floor * sorted_values[-1] if n else 0.0
-        starts = [0] if n else []
-        for k in range(1, n):
-            current = sorted_values[k]
-            if not current - sorted_values[k - 1] < gamma * max(current, scale):
-                starts.append(k)
-        ends = [*starts[1:], n] if n else []
-        group = np.zeros(n, dtype=int)
-        members = np.zeros((len(starts), n))
-        for g, (first, end) in enumerate(zip(starts, ends, strict=True)):
-            group[first:end] = g
-            members[g, first:end] = 1.0
-            if not orthonormal and end - first > 1:
-                basis[:, first:end] = np.linalg.qr(basis[:, first:end])[0]
+        values, basis, group, members, scale = atlas_kernels.eigenspaces(
+            np.array(local, dtype=float, order="C"), float(gamma), float(floor)
+        )
+        if not orthonormal:
+            for g in range(members.shape[0]):
+                columns = np.flatnonzero(group == g)
+                if columns.size > 1:
+                    basis[:, columns] = np.linalg.qr(basis[:, columns])[0]
         return cls(values, basis, group, members, gamma, scale)
 
     @property
@@ -186,9 +190,6 @@ _STILL = 1e-9
 
 # A K has six axes, so an atlas' set has at most six screws.
 _SLOTS = 6
-# The two local values Eq. 14 compares a λ_i with: ranked just below it, and just above.
-_BELOW_ABOVE = np.array([[-1], [0]])
-_IS_ABOVE = np.array([[False], [True]])
 
 
 class _ScrewTable:
@@ -257,33 +258,12 @@ class _ScrewTable:
         """Whether each set's every screw has a match in ``local`` (S,) bool: vacuously true
         for a set without screws, false for every set if ``local`` is empty (see
         :func:`_matches`)."""
-        R = self._size
-        M = self._width * R
         if local.empty:
-            return np.zeros(R, dtype=bool)
-        unit = self._units[:, :M]  # every set's screws e_i (6, M)
-        value = self._values[:M]  # λ_i
-        # Only the two local values ranked around λ_i, and their groups, can pass: the groups
-        # lie at least γ max(λ, scale) apart (see _Eigenspaces), so any other group's nearest
-        # value λ_k is further than γ max(λ_k, scale) from λ_i, and as the alignment is at most
-        # 1 its distance is at least (λ_i − λ_k)². Candidates (2, M): ranked below and above.
-        rank = np.searchsorted(local.values, value)
-        candidate = np.minimum(np.maximum(rank + _BELOW_ABOVE, 0), local.values.size - 1)
-        nearest = local.values[candidate]
-        group = local.group[candidate]
-        # In one group only its value nearer λ_i is its nearest (the smaller on a tie).
-        one_group = group[0] == group[1]
-        above_nearer = np.abs(nearest[1] - value) < np.abs(nearest[0] - value)
-        counted = ~one_group | (above_nearer == _IS_ABOVE)
-        # e_i · (Π e_i / ‖Π e_i‖) = ‖Π e_i‖ = ‖Bᵀ e_i‖ (B the group's orthonormal basis), so
-        # |s_i − λ_k Πe_i/‖Πe_i‖|² expands to:
-        projections = local.basis.T @ unit
-        in_groups = local.members @ (projections * projections)  # ‖Bᵀ e_i‖² (g, M)
-        alignment = np.sqrt(in_groups[group, np.arange(M)])
-        distance = value**2 + nearest**2 - 2.0 * value * nearest * alignment
-        close = distance < (local.gamma * np.maximum(nearest, local.scale)) ** 2
-        found = (close & counted).any(axis=0) | self._unused[:M]
-        return found.reshape(R, self._width).all(axis=1)
+            return np.zeros(self._size, dtype=bool)
+        return atlas_kernels.all_found(
+            self._units, self._values, self._unused, self._size, self._width,
+            local.values, local.basis, local.group, float(local.gamma), float(local.scale),
+        )  # fmt: skip
 
 
 def _matches(counts: np.ndarray, all_found: np.ndarray, local_empty: bool) -> np.ndarray:
@@ -382,14 +362,15 @@ class StiffnessAtlas:
         # 1 + index); and, with ``follow``, every region's recent K's (set index).
         self._sets = _ScrewTable([self._pending_screws])
         self._recent = _ScrewTable()
+        atlas_kernels.prepare()
 
     def _screws(self, K: np.ndarray, wrench: np.ndarray | None) -> list[np.ndarray]:
         """The screws Eq. 14 compares of each K of a stack (B, 6, 6) (finite; ``wrench``
         valid): those of :func:`invariant_eigenscrews`, without their lines."""
-        axes, translational = _invariant_axes(K, wrench, self.thresholds.length_scale)
-        gamma_c = self.thresholds.gamma_c
+        values, vectors, k_ref = _stack_axes(K, wrench, self.thresholds.length_scale)
+        gamma_c = float(self.thresholds.gamma_c)
         return [
-            _scaled_screws(axes.values[k], axes.vectors[k], float(translational[k]), gamma_c)
+            atlas_kernels.scaled_screws(values[k], vectors[k], float(k_ref[k]), gamma_c)
             for k in range(K.shape[0])
         ]
 
@@ -472,10 +453,10 @@ class StiffnessAtlas:
         self, pose: pin.SE3, stiffness: np.ndarray, wrench: np.ndarray | None = None
     ) -> None:
         """Start :meth:`update` on one K, to be done by :meth:`advance` one slice at a time
-        (the decomposition with the match, a mean's decomposition, a classification's three
-        parts: 0.2–0.5 ms each, up to ~0.8 ms in a control loop, whose caches the ticks between
-        two samples have filled with other things) — Algorithm 2 spread over the control ticks
-        after a sample rather than 0.4–2.8 ms on one.
+        (the decomposition with the match, 40–140 µs; a mean's decomposition; a
+        classification's three parts, 0.15–0.3 ms each; up to twice that in a control loop,
+        whose caches the ticks between two samples have filled with other things) — Algorithm
+        2 spread over the control ticks after a sample rather than 0.4–2.8 ms on one.
 
         An update still pending is completed first, so the poses are taken in order, and the
         arguments are validated here, not in a later slice. Reading :attr:`regions`,

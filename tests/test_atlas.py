@@ -431,6 +431,24 @@ def _noisy(stream, seed: int, level: float = 0.02):
         yield pose, K + noise * np.outer(lengths, lengths), wrench + rng.normal(size=6) * 0.1
 
 
+def _assert_same_screws(actual: np.ndarray, expected: np.ndarray) -> None:
+    """The same λ-scaled screws (6, n) to rounding: each screw where its λ is single, the span
+    of the screws sharing a λ where it is repeated (the basis there is LAPACK's choice)."""
+    assert actual.shape == expected.shape
+    scale = float(np.abs(expected).max())
+    norms = np.linalg.norm(expected, axis=0)
+    np.testing.assert_allclose(np.linalg.norm(actual, axis=0), norms, rtol=1e-9, atol=0)
+    for j in range(norms.size):
+        same = np.flatnonzero(np.abs(norms - norms[j]) <= 1e-9 * scale)
+        if same.size == 1:
+            np.testing.assert_allclose(actual[:, j], expected[:, j], rtol=0, atol=1e-9 * scale)
+        else:
+            units, expected_units = actual[:, same] / norms[same], expected[:, same] / norms[same]
+            np.testing.assert_allclose(
+                units @ units.T, expected_units @ expected_units.T, rtol=0, atol=1e-9
+            )
+
+
 @pytest.mark.parametrize("follow", [True, False])
 @pytest.mark.parametrize(
     ("name", "noise"),
@@ -438,8 +456,9 @@ def _noisy(stream, seed: int, level: float = 0.02):
 )
 def test_the_atlas_decides_as_the_straightforward_algorithm_2(name, noise, follow):
     """Along a shipped problem's path and back, exact or with an estimate's noise: every update
-    returns the same region, and the regions end with the same mean, screws (bit for bit: the
-    same decomposition) and constraint."""
+    returns the same region, and the regions end with the same mean (bit for bit), screws (to
+    rounding: the atlas decomposes with its compiled kernels, the reference with numpy) and
+    constraint."""
     stream = list(_path(sm.load_problem(f"problems/{name}.toml"), n=120, back=True))
     if noise is not None:
         stream = list(_noisy(stream, noise))
@@ -452,7 +471,7 @@ def test_the_atlas_decides_as_the_straightforward_algorithm_2(name, noise, follo
         assert expected["screws"].shape[1] > 0  # (a region without screws is a special case)
         assert len(region.poses) == expected["n"]
         np.testing.assert_array_equal(region.stiffness, expected["stiffness"])
-        np.testing.assert_array_equal(region.screws, expected["screws"])
+        _assert_same_screws(region.screws, expected["screws"])
         assert region.constraint.kind == expected["constraint"].kind
         assert region.constraint.axis_classes == expected["constraint"].axis_classes
         for field in ("axis", "point"):
@@ -508,7 +527,7 @@ def _count_costly(monkeypatch) -> list[int]:
 
         return counted
 
-    monkeypatch.setattr(atlas, "_invariant_axes", counting(atlas._invariant_axes))
+    monkeypatch.setattr(atlas, "_stack_axes", counting(atlas._stack_axes))
     monkeypatch.setattr(
         constraints, "_invariant_eigenscrews", counting(constraints._invariant_eigenscrews)
     )

@@ -1,0 +1,278 @@
+"""Eq. 14 compiled: the atlas' decomposition and match of one sample, inside a control tick.
+
+:class:`~safe_manip.atlas.StiffnessAtlas` matches every sample of the stream by the
+frame-invariant decomposition (:func:`~safe_manip.eigenscrew.invariant_eigenscrews`, without
+the lines) of K and of its region's next mean and predicted K, the eigenspaces of the sample's
+screws and Eq. 14 against every region. In numpy that is ~100 calls on 6 × 6 arrays: 0.3–0.5
+ms, and up to 1 ms inside a control loop whose caches the ticks between two samples have filled
+— a tick of the 1 kHz loop spent on a part the control does not need. Here the same
+arithmetic is three compiled calls (numba, cached on disk), tens of microseconds.
+
+The numbers are those of the numpy functions to rounding, not bit for bit: LAPACK's ``syevd``
+is called through numba's bindings rather than numpy's, and sums run in loops rather than
+BLAS. The decisions (which screws are significant, which groups, which regions match) are
+thresholds on those numbers and agree but for a sample within rounding of a threshold
+(``tests/test_atlas_kernels.py`` checks the numbers to 1e-9 and the decisions on recorded
+streams of every shipped problem). The one case the kernels leave to numpy is a K whose centre of
+stiffness is not unique (a translational block of rank ≤ 1, ``_centre_of_rank_one``):
+:func:`invariant_axes` then reports it and the caller decomposes in numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# The thresholds of safe_manip.eigenscrew, mirrored (tested equal there).
+CENTRE_FLOOR = 1e-12  # G's smallest eigenvalue over its largest below which c is not unique
+DEGENERATE_RTOL = 1e-9  # eigenvalues closer than this (relative) share an eigenspace
+SCREW_FLOOR = 1e-12  # the significance threshold's floor on the translational stiffness [N/m]
+
+
+@njit(cache=True)
+def _symmetric3_eigh(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.linalg.eigh(np.ascontiguousarray(G))
+
+
+@njit(cache=True)
+def _centre(Ks: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The centre of stiffness c (3,) of a symmetric part Ks (6, 6) (eigenscrew._centres) and
+    whether it is unique."""
+    A = np.ascontiguousarray(Ks[:3, :3])
+    A2 = A @ A
+    trace = A2[0, 0] + A2[1, 1] + A2[2, 2]
+    G = -A2
+    for i in range(3):
+        G[i, i] += trace
+    C = A @ np.ascontiguousarray(Ks[:3, 3:])
+    g = np.empty(3)  # 2 vee(C − Cᵀ) = 2 unSkew(C)
+    g[0] = C[2, 1] - C[1, 2]
+    g[1] = C[0, 2] - C[2, 0]
+    g[2] = C[1, 0] - C[0, 1]
+    w, U = _symmetric3_eigh(G)
+    if not w[0] > CENTRE_FLOOR * max(w[2], 1e-300):
+        return np.zeros(3), False
+    Ut_g = U.T @ g
+    return -(U @ (Ut_g / w)), True
+
+
+@njit(cache=True)
+def _about(K: np.ndarray, c: np.ndarray, wrench: np.ndarray, has_wrench: bool) -> np.ndarray:
+    """The symmetric part of K moved to the point c (spatial.shift_stiffness by −c)."""
+    # X* = [[I, 0], [[o]×, I]], X⁻¹ = [[I, −[o]×], [0, I]] with o = −c.
+    S = np.zeros((3, 3))
+    S[0, 1], S[0, 2], S[1, 2] = c[2], -c[1], c[0]  # [o]× = −[c]×
+    S[1, 0], S[2, 0], S[2, 1] = -c[2], c[1], -c[0]
+    X_dual = np.eye(6)
+    X_dual[3:, :3] = S
+    X_inv = np.eye(6)
+    X_inv[:3, 3:] = -S
+    Kb = X_dual @ np.ascontiguousarray(K) @ X_inv
+    if has_wrench:
+        F = np.zeros((3, 3))
+        f = wrench[:3]
+        F[0, 1], F[0, 2], F[1, 2] = -f[2], f[1], -f[0]
+        F[1, 0], F[2, 0], F[2, 1] = f[2], -f[1], f[0]
+        Kb[3:, 3:] -= F @ S
+    return 0.5 * (Kb + Kb.T)
+
+
+@njit(cache=True)
+def _purest_basis(values: np.ndarray, vectors: np.ndarray, Kt: np.ndarray) -> None:
+    """Within each degenerate eigenspace, the basis turned to pure translations/rotations
+    (eigenscrew._purest_basis), in place."""
+    tol = DEGENERATE_RTOL * max(abs(values[0]), abs(values[5]), 1e-300)
+    start = 0
+    for i in range(1, 7):
+        if i < 6 and values[i] - values[i - 1] <= tol:
+            continue
+        if i - start > 1:
+            V = np.ascontiguousarray(vectors[:, start:i])
+            top = np.ascontiguousarray(V[:3])
+            _, U = np.linalg.eigh(top.T @ top)
+            V = V @ U
+            vectors[:, start:i] = V
+            KV = Kt @ V
+            for j in range(i - start):
+                values[start + j] = np.sum(V[:, j] * KV[:, j])
+        start = i
+
+
+@njit(cache=True)
+def invariant_axes(
+    K: np.ndarray, wrench: np.ndarray, has_wrench: bool, length_scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """eigenscrew._invariant_axes of a stack K (B, 6, 6): the axes' values (B, 6), unit vectors
+    (B, 6, 6, columns), translational flags (B, 6), each K's translational stiffness (B,), in
+    the paper's layout; and False (the rest unset) if a centre is not unique."""
+    B = K.shape[0]
+    values = np.zeros((B, 6))
+    vectors = np.zeros((B, 6, 6))
+    translational = np.zeros((B, 6), dtype=np.bool_)
+    k_ref = np.zeros(B)
+    inv_L = 1.0 / length_scale
+    weights = np.array([1.0, 1.0, 1.0, inv_L, inv_L, inv_L])
+    for b in range(B):
+        Kb = np.ascontiguousarray(K[b])
+        Ks = 0.5 * (Kb + Kb.T)
+        k_ref[b] = max(0.0, np.linalg.eigvalsh(np.ascontiguousarray(Ks[:3, :3]))[2])
+        c, unique = _centre(Ks)
+        if not unique:
+            return values, vectors, translational, k_ref, False
+        Kc = _about(Kb, c, wrench, has_wrench)
+        Kt = Kc * np.outer(weights, weights)
+        lam, V = np.linalg.eigh(Kt)
+        lam = lam.copy()
+        V = np.asfortranarray(V).copy()
+        _purest_basis(lam, V, Kt)
+        share = np.zeros(6)
+        for j in range(6):
+            share[j] = V[0, j] ** 2 + V[1, j] ** 2 + V[2, j] ** 2
+        # The paper's layout: translational first, then rotational, each stiffest first (a
+        # stable sort on (rotational, −λ), as numpy's lexsort).
+        order = np.arange(6)
+        for i in range(1, 6):
+            j = i
+            while j > 0:
+                a, z = order[j - 1], order[j]
+                rot_a, rot_z = share[a] < 0.5, share[z] < 0.5
+                if (rot_z < rot_a) or (rot_z == rot_a and lam[z] > lam[a]):
+                    order[j - 1], order[j] = z, a
+                    j -= 1
+                else:
+                    break
+        for j in range(6):
+            col = V[:, order[j]]
+            largest = 0
+            for i in range(1, 6):
+                if abs(col[i]) > abs(col[largest]):
+                    largest = i
+            sign = -1.0 if col[largest] < 0.0 else 1.0
+            vectors[b, :, j] = sign * col
+            values[b, j] = lam[order[j]]
+            translational[b, j] = share[order[j]] >= 0.5
+    return values, vectors, translational, k_ref, True
+
+
+@njit(cache=True)
+def scaled_screws(
+    values: np.ndarray, vectors: np.ndarray, k_ref: float, gamma_c: float
+) -> np.ndarray:
+    """λ-scaled eigenscrews (6, n) of the significant (non-free) axes (atlas._scaled_screws)."""
+    threshold = gamma_c * max(k_ref, SCREW_FLOOR)
+    n = 0
+    for j in range(6):
+        n += values[j] >= threshold
+    screws = np.empty((6, n))
+    k = 0
+    for j in range(6):
+        if values[j] >= threshold:
+            screws[:, k] = vectors[:, j] * values[j]
+            k += 1
+    return screws
+
+
+@njit(cache=True)
+def eigenspaces(
+    local: np.ndarray, gamma: float, floor: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """atlas._Eigenspaces.of for one K's (orthogonal) screws (6, n): values ascending, unit
+    basis (6, m), group of each, members (g, m), the normalisation's floor."""
+    n = local.shape[1]
+    norms = np.zeros(n)
+    for j in range(n):
+        norms[j] = np.sum(local[:, j] * local[:, j])
+    kept = np.flatnonzero(norms > 0.0)
+    values = np.sqrt(norms[kept])
+    order = np.argsort(values, kind="mergesort")
+    values = values[order]
+    m = values.size
+    basis = np.empty((6, m))
+    for j in range(m):
+        basis[:, j] = local[:, kept[order[j]]] / values[j]
+    scale = floor * values[m - 1] if m else 0.0
+    group = np.zeros(m, dtype=np.int64)
+    g = 0
+    for k in range(1, m):
+        if not values[k] - values[k - 1] < gamma * max(values[k], scale):
+            g += 1
+        group[k] = g
+    members = np.zeros((g + 1 if m else 0, m))
+    for k in range(m):
+        members[group[k], k] = 1.0
+    return values, basis, group, members, scale
+
+
+@njit(cache=True)
+def all_found(
+    units: np.ndarray,
+    screw_values: np.ndarray,
+    unused: np.ndarray,
+    sets: int,
+    width: int,
+    values: np.ndarray,
+    basis: np.ndarray,
+    group: np.ndarray,
+    gamma: float,
+    scale: float,
+) -> np.ndarray:
+    """atlas._ScrewTable.all_found: whether each of ``sets`` sets' every screw has a match in
+    the eigenspaces (values, basis, group) of :func:`eigenspaces`."""
+    found = np.zeros(sets, dtype=np.bool_)
+    m = values.size
+    if m == 0:
+        return found
+    for r in range(sets):
+        every = True
+        for i in range(r * width, (r + 1) * width):
+            if unused[i]:
+                continue
+            v = screw_values[i]
+            # Only the two local values ranked around λ_i, and their groups, can pass: the
+            # groups lie at least γ max(λ, scale) apart (see _Eigenspaces), so any other
+            # group's nearest value λ_k is further than γ max(λ_k, scale) from λ_i, and as the
+            # alignment is at most 1 its distance is at least (λ_i − λ_k)².
+            rank = np.searchsorted(values, v)
+            below, above = min(max(rank - 1, 0), m - 1), min(rank, m - 1)
+            # In one group only its value nearer λ_i is its nearest (the smaller on a tie).
+            one_group = group[below] == group[above]
+            above_nearer = abs(values[above] - v) < abs(values[below] - v)
+            hit = False
+            for candidate, is_above in ((below, False), (above, True)):
+                if one_group and above_nearer != is_above:
+                    continue
+                # e_i · (Π e_i / ‖Π e_i‖) = ‖Π e_i‖ = ‖Bᵀ e_i‖ (B the group's orthonormal
+                # basis), so |s_i − λ_k Π e_i / ‖Π e_i‖|² expands to the distance below.
+                aligned = 0.0
+                for k in range(m):
+                    if group[k] == group[candidate]:
+                        p = np.sum(basis[:, k] * units[:, i])
+                        aligned += p * p
+                nearest = values[candidate]
+                distance = v * v + nearest * nearest - 2.0 * v * nearest * np.sqrt(aligned)
+                if distance < (gamma * max(nearest, scale)) ** 2:
+                    hit = True
+                    break
+            if not hit:
+                every = False
+                break
+        found[r] = every
+    return found
+
+
+_PREPARED: list[bool] = []
+
+
+def prepare() -> None:
+    """Load (or compile) the kernels for the types the atlas gives them, once per process: a
+    control tick's first atlas slice would otherwise stall on it (~10–100 ms from numba's
+    disk cache, seconds compiling)."""
+    if _PREPARED:
+        return
+    K = np.eye(6)[None] * np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
+    values, vectors, _, k_ref, _ = invariant_axes(K, np.zeros(6), False, 0.05)
+    screws = scaled_screws(values[0], vectors[0], float(k_ref[0]), 0.1)
+    local, basis, group, _, scale = eigenspaces(np.ascontiguousarray(screws), 0.25, 0.1)
+    units, unused = np.zeros((6, 6)), np.ones(6, dtype=np.bool_)
+    all_found(units, np.zeros(6), unused, 1, 6, local, basis, group, 0.25, float(scale))
+    _PREPARED.append(True)
