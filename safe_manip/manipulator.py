@@ -566,7 +566,11 @@ class SafeManipulator:
     def _execute(self, tick: _Tick, request: PlanRequest, plan: Plan) -> StepResult:
         """The plan's twist to joint velocities, scaled into the budget, re-checked, sent."""
         c = self.config
-        info = dict(tick.info, problem=plan.problem, solve_time=plan.solve_time)
+        info: dict[str, Any] = {
+            **tick.info,
+            "problem": plan.problem,
+            "solve_time": plan.solve_time,
+        }
         if plan.status is SolveStatus.FAILED:
             message = plan.message or "solver failed: holding still"
             return self._hold(
