@@ -143,8 +143,7 @@ class _Eigenspaces(NamedTuple):
     Attributes:
         values: (n,) the local screws' norms λ_k, ascending; a group is a run of them.
         basis: (6, n) unit screws, orthonormal within each group, in the order of ``values``.
-        group: (n,) the group of each screw.
-        members: (g, n) 1 where screw k belongs to group g, else 0.
+        group: (n,) the group of each screw, 0, 1, … in the order of ``values``.
         gamma: Eq. 14's γ, by which the groups were formed.
         scale: the floor of the normalisation, ``floor`` × the largest λ_k.
     """
@@ -152,7 +151,6 @@ class _Eigenspaces(NamedTuple):
     values: np.ndarray
     basis: np.ndarray
     group: np.ndarray
-    members: np.ndarray
     gamma: float
     scale: float
 
@@ -164,15 +162,15 @@ class _Eigenspaces(NamedTuple):
         screws already are an orthonormal basis of its eigenspace; otherwise each group's is
         made one.
         """
-        values, basis, group, members, scale = atlas_kernels.eigenspaces(
+        values, basis, group, scale = atlas_kernels.eigenspaces(
             np.array(local, dtype=float, order="C"), float(gamma), float(floor)
         )
         if not orthonormal:
-            for g in range(members.shape[0]):
+            for g in range(group[-1] + 1 if group.size else 0):
                 columns = np.flatnonzero(group == g)
                 if columns.size > 1:
                     basis[:, columns] = np.linalg.qr(basis[:, columns])[0]
-        return cls(values, basis, group, members, gamma, scale)
+        return cls(values, basis, group, gamma, scale)
 
     @property
     def empty(self) -> bool:

@@ -175,9 +175,9 @@ def scaled_screws(
 @njit(cache=True)
 def eigenspaces(
     local: np.ndarray, gamma: float, floor: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """atlas._Eigenspaces.of for one K's (orthogonal) screws (6, n): values ascending, unit
-    basis (6, m), group of each, members (g, m), the normalisation's floor."""
+    basis (6, m), the group of each (0, 1, …), the normalisation's floor."""
     n = local.shape[1]
     norms = np.zeros(n)
     for j in range(n):
@@ -197,10 +197,7 @@ def eigenspaces(
         if not values[k] - values[k - 1] < gamma * max(values[k], scale):
             g += 1
         group[k] = g
-    members = np.zeros((g + 1 if m else 0, m))
-    for k in range(m):
-        members[group[k], k] = 1.0
-    return values, basis, group, members, scale
+    return values, basis, group, scale
 
 
 @njit(cache=True)
@@ -272,7 +269,7 @@ def prepare() -> None:
     K = np.eye(6)[None] * np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
     values, vectors, _, k_ref, _ = invariant_axes(K, np.zeros(6), False, 0.05)
     screws = scaled_screws(values[0], vectors[0], float(k_ref[0]), 0.1)
-    local, basis, group, _, scale = eigenspaces(np.ascontiguousarray(screws), 0.25, 0.1)
+    local, basis, group, scale = eigenspaces(np.ascontiguousarray(screws), 0.25, 0.1)
     units, unused = np.zeros((6, 6)), np.ones(6, dtype=np.bool_)
     all_found(units, np.zeros(6), unused, 1, 6, local, basis, group, 0.25, float(scale))
     _PREPARED.append(True)
