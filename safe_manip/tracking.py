@@ -134,6 +134,26 @@ the same poses opened two regions on triangle A and three on the membrane; its r
 a drifting K (:mod:`~safe_manip.atlas`, ``follow``) and the exact K is one region on each, but
 K̂'s catch-up in bursts while it lags still looks like a step to it (three labels).
 
+**The filter's window is the increments' baseline** (measured 2026-12-25, seed 0 unless said).
+A W-sample moving average followed by the ``lag``-tick increment is the same linear filter as a
+``lag``-sample average followed by a W-tick difference: each increment compares the last
+``lag`` ticks' wrench with the wrench W ticks (~10 mm of path at W = 200) before. So W sets
+both the smearing along the path (it grows with W) and the rotational signal per increment
+(a sine of frequency f changes by 2 sin(π f W dt) of its amplitude over W ticks: 1.9 for the
+2 Hz sine at W = 200, 0.62 at W = 50); the noise per increment, set by the ``lag`` ticks, is
+about the same for any W ≥ ``lag``. The tracker's window alone (estimator.filter_window for it,
+RLS untouched), triangle A / the membrane while moving, at the end, α̂: W = 200 26 / 13.5 %,
+4.5 / 5.9 %, 21 / 40 %; W = 100 15.0 / 12.2 %, 2.8 / 5.4 %, 17 / 48 % (three membrane regions);
+W = 50 13.3 / 18.9 %, 2.7 / 6.6 %, 15 / 55 %; W = 20 16.7 / 21 %; W = 140 18.5 / 10.6 % but
+triangle A ends 10.3 % off. No single W gets both under 15 % with a margin, and a window of
+fixed path length cannot tell them apart (both move at ~50 mm/s). Three fits side by side on
+W, W/2 and W/4, combined entry by entry by inverse variance (the full window alone for the
+change detector and the settle at the goal): triangle A 13.7 / 14.1 / 16.2 % while moving
+(seeds 0, 1, 2), two labels, α̂ 17–18 %; the membrane 12.5 %, one region, but α̂ 35–50 %; and
+``regions.toml`` (seed 0) opens the membrane twice and moves faster (30 against 23 mm/s) —
+not kept. Below W ≈ 100 triangle A stops improving (13–16 %): what remains is the rotational
+block, which only the rotational excitation informs.
+
 **Uncertainty.** :attr:`TrackingEstimator.uncertainty_band` b (6,) bounds the per-axis relative
 error e_j = ‖D(K̂ − K)D e_j‖ / ‖DKD‖_F (:func:`axis_errors`, D of
 :func:`~safe_manip.estimation.stiffness_error`, with α̂ for α): the column of the D-scaled K that
