@@ -108,7 +108,7 @@ def _stack_axes(
     # Fresh C-ordered, writable float64 arrays: the one signature the kernel is prepared for.
     stack = np.array(K, dtype=float, order="C")
     w = np.array(_NO_WRENCH if wrench is None else wrench, dtype=float)
-    values, vectors, _, k_ref, unique = atlas_kernels.invariant_axes(
+    values, vectors, _, _, k_ref, _, _, unique = atlas_kernels.invariant_axes(
         stack, w, wrench is not None, float(length_scale)
     )
     if unique:

@@ -16,12 +16,24 @@ thresholds on those numbers and agree but for a sample within rounding of a thre
 streams of every shipped problem). The one case the kernels leave to numpy is a K whose centre of
 stiffness is not unique (a translational block of rank ≤ 1, ``_centre_of_rank_one``):
 :func:`invariant_axes` then reports it and the caller decomposes in numpy.
+
+Algorithm 3's first slice, the classification's decomposition (:func:`invariant_eigenscrews`,
+for :func:`~safe_manip.constraints.classify`), takes the same compiled axes and reads their lines
+in numpy.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from .eigenscrew import (
+    Eigenscrews,
+    _Axes,
+    _eigenscrews_of,
+    _invariant_eigenscrews,
+    _symmetric_part,
+)
 
 # The thresholds of safe_manip.eigenscrew, mirrored (tested equal there).
 CENTRE_FLOOR = 1e-12  # G's smallest eigenvalue over its largest below which c is not unique
@@ -101,15 +113,21 @@ def _purest_basis(values: np.ndarray, vectors: np.ndarray, Kt: np.ndarray) -> No
 @njit(cache=True)
 def invariant_axes(
     K: np.ndarray, wrench: np.ndarray, has_wrench: bool, length_scale: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """eigenscrew._invariant_axes of a stack K (B, 6, 6): the axes' values (B, 6), unit vectors
-    (B, 6, 6, columns), translational flags (B, 6), each K's translational stiffness (B,), in
-    the paper's layout; and False (the rest unset) if a centre is not unique."""
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool
+]:
+    """eigenscrew._invariant_axes of a stack K (B, 6, 6), in the paper's layout: the axes'
+    values (B, 6), unit vectors (B, 6, 6, columns), translational shares |f|² (B, 6) and flags
+    (B, 6), each K's translational stiffness (B,), centre of stiffness (B, 3) and symmetric part
+    moved there (B, 6, 6); and False (the rest unset) if a centre is not unique."""
     B = K.shape[0]
     values = np.zeros((B, 6))
     vectors = np.zeros((B, 6, 6))
+    shares = np.zeros((B, 6))
     translational = np.zeros((B, 6), dtype=np.bool_)
     k_ref = np.zeros(B)
+    centres = np.zeros((B, 3))
+    moved = np.zeros((B, 6, 6))
     inv_L = 1.0 / length_scale
     weights = np.array([1.0, 1.0, 1.0, inv_L, inv_L, inv_L])
     for b in range(B):
@@ -118,8 +136,10 @@ def invariant_axes(
         k_ref[b] = max(0.0, np.linalg.eigvalsh(np.ascontiguousarray(Ks[:3, :3]))[2])
         c, unique = _centre(Ks)
         if not unique:
-            return values, vectors, translational, k_ref, False
+            return values, vectors, shares, translational, k_ref, centres, moved, False
         Kc = _about(Kb, c, wrench, has_wrench)
+        centres[b] = c
+        moved[b] = Kc
         Kt = Kc * np.outer(weights, weights)
         lam, V = np.linalg.eigh(Kt)
         lam = lam.copy()
@@ -150,8 +170,9 @@ def invariant_axes(
             sign = -1.0 if col[largest] < 0.0 else 1.0
             vectors[b, :, j] = sign * col
             values[b, j] = lam[order[j]]
+            shares[b, j] = share[order[j]]
             translational[b, j] = share[order[j]] >= 0.5
-    return values, vectors, translational, k_ref, True
+    return values, vectors, shares, translational, k_ref, centres, moved, True
 
 
 @njit(cache=True)
@@ -257,6 +278,24 @@ def all_found(
     return found
 
 
+def invariant_eigenscrews(
+    K: np.ndarray, wrench: np.ndarray | None, length_scale: float
+) -> tuple[Eigenscrews, np.ndarray]:
+    """eigenscrew._invariant_eigenscrews (arguments valid already) with the axes compiled: the
+    screws, and the symmetric part of K about its centre (6, 6), which the constraint library
+    reads too; in numpy if the centre is not unique."""
+    _, asymmetry = _symmetric_part(K)
+    w = np.zeros(6) if wrench is None else np.array(wrench, dtype=float)
+    values, vectors, shares, translational, k_ref, centres, moved, unique = invariant_axes(
+        np.array(K, dtype=float, order="C")[None], w, wrench is not None, float(length_scale)
+    )
+    if not unique:
+        return _invariant_eigenscrews(K, wrench, length_scale)
+    axes = _Axes(values[0], vectors[0], shares[0], translational[0])
+    screws = _eigenscrews_of(axes, length_scale, centres[0], float(k_ref[0]), asymmetry, True)
+    return screws, moved[0]
+
+
 _PREPARED: list[bool] = []
 
 
@@ -267,7 +306,7 @@ def prepare() -> None:
     if _PREPARED:
         return
     K = np.eye(6)[None] * np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
-    values, vectors, _, k_ref, _ = invariant_axes(K, np.zeros(6), False, 0.05)
+    values, vectors, _, _, k_ref, _, _, _ = invariant_axes(K, np.zeros(6), False, 0.05)
     screws = scaled_screws(values[0], vectors[0], float(k_ref[0]), 0.1)
     local, basis, group, scale = eigenspaces(np.ascontiguousarray(screws), 0.25, 0.1)
     units, unused = np.zeros((6, 6)), np.ones(6, dtype=np.bool_)

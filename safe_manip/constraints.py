@@ -78,6 +78,7 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
+from . import atlas_kernels
 from ._slices import Steps, run
 from ._validation import as_matrix, as_vector
 from .eigenscrew import (
@@ -85,7 +86,6 @@ from .eigenscrew import (
     AxisThresholds,
     Eigenscrews,
     Line,
-    _invariant_eigenscrews,
     classify_axes,
     stiffness_ratios,
 )
@@ -893,9 +893,12 @@ def _classify_steps(
     library: Sequence[LibraryConstraint],
 ) -> Steps[ConstraintEstimate]:
     """:func:`classify` on validated arguments, in three slices (see :mod:`._slices`): the
-    decomposition, the translational and rotational axes, the rules."""
+    decomposition (its axes compiled, :func:`~safe_manip.atlas_kernels.invariant_eigenscrews`),
+    the translational and rotational axes, the rules. (Not finer: inside a control loop a
+    slice's tick pays ~0.1 ms of cold caches besides its own work, so more, smaller slices make
+    more slow ticks — measured with a slice per rule.)"""
     th = thresholds
-    screws, K_centre = _invariant_eigenscrews(K, wrench, th.length_scale_in_unit)
+    screws, K_centre = atlas_kernels.invariant_eigenscrews(K, wrench, th.length_scale_in_unit)
     yield
     blocks = BlockAxes.from_stiffness(K_centre, np.asarray(screws.center))
     yield

@@ -319,8 +319,23 @@ def _decompose(
     asymmetry: float,
     invariant: bool,
 ) -> Eigenscrews:
+    axes = _Axes(*(a[0] for a in _axes(Ks[None], length_scale)))
+    return _eigenscrews_of(
+        axes, length_scale, center, translational_stiffness, asymmetry, invariant
+    )
+
+
+def _eigenscrews_of(
+    axes: _Axes,
+    length_scale: float,
+    center: np.ndarray,
+    translational_stiffness: float,
+    asymmetry: float,
+    invariant: bool,
+) -> Eigenscrews:
+    """The :class:`Eigenscrews` of one K's axes (values (6,), vectors (6, 6), …): the lines."""
     L = length_scale
-    values, vectors, trans_share, translational = (a[0] for a in _axes(Ks[None], L))
+    values, vectors, trans_share, translational = axes
     f = vectors[:3]
     r = vectors[3:]  # m / L (as a wrench) = L θ (as a twist)
     ff = trans_share

@@ -516,7 +516,7 @@ def _count_costly(monkeypatch) -> list[int]:
     """Count in ``calls[0]`` the atlas' costly steps: a decomposition (of the stack a pose is
     matched with, of a mean), and a classification's three parts — its decomposition, its
     reading of the translational and rotational axes, its rules."""
-    from safe_manip import atlas, constraints
+    from safe_manip import atlas, atlas_kernels, constraints
 
     calls = [0]
 
@@ -529,7 +529,7 @@ def _count_costly(monkeypatch) -> list[int]:
 
     monkeypatch.setattr(atlas, "_stack_axes", counting(atlas._stack_axes))
     monkeypatch.setattr(
-        constraints, "_invariant_eigenscrews", counting(constraints._invariant_eigenscrews)
+        atlas_kernels, "invariant_eigenscrews", counting(atlas_kernels.invariant_eigenscrews)
     )
     for owner, name in (
         (constraints.BlockAxes, "from_stiffness"),

@@ -26,7 +26,7 @@ def _numpy_axes(K: np.ndarray, wrench: np.ndarray | None) -> tuple[np.ndarray, .
 
 def _compiled_axes(K: np.ndarray, wrench: np.ndarray | None) -> tuple[np.ndarray, ...]:
     w = np.zeros(6) if wrench is None else np.array(wrench, dtype=float)
-    values, vectors, translational, k_ref, unique = atlas_kernels.invariant_axes(
+    values, vectors, _, translational, k_ref, _, _, unique = atlas_kernels.invariant_axes(
         np.array(K, dtype=float, order="C"), w, wrench is not None, DEFAULT_LENGTH_SCALE
     )
     assert unique
@@ -130,3 +130,27 @@ def test_the_atlas_prepares_its_kernels_once_per_process():
         a.update(pose, K, w)
         a.update(pose, K, np.ones(6))
     assert [list(k.signatures) for k in kernels] == prepared
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_the_classifications_compiled_decomposition_is_numpys(seed, preloaded):
+    """Algorithm 3's decomposition (the screws with their lines, and K about its centre) from
+    the compiled axes: numpy's to rounding."""
+    rng = np.random.default_rng(seed)
+    K = _random_stiffness(rng)
+    wrench = rng.normal(size=6) * 5.0 if preloaded else None
+    expected, K_centre = eigenscrew._invariant_eigenscrews(K, wrench, DEFAULT_LENGTH_SCALE)
+    screws, moved = atlas_kernels.invariant_eigenscrews(K, wrench, DEFAULT_LENGTH_SCALE)
+    scale = float(np.abs(K_centre).max())
+    np.testing.assert_allclose(moved, K_centre, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(screws.center, expected.center, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(screws.values, expected.values, rtol=1e-9, atol=1e-9 * scale)
+    np.testing.assert_allclose(screws.vectors, expected.vectors, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(screws.pitches, expected.pitches, rtol=1e-6)
+    np.testing.assert_array_equal(screws.translational, expected.translational)
+    for line, expected_line in zip(screws.lines, expected.lines, strict=True):
+        np.testing.assert_allclose(line.direction, expected_line.direction, atol=1e-7)
+        np.testing.assert_allclose(line.point, expected_line.point, atol=1e-7)
+    assert screws.asymmetry == expected.asymmetry
+    assert screws.translational_stiffness == pytest.approx(expected.translational_stiffness)
