@@ -61,7 +61,8 @@ continues from there). With ``follow=False`` it is the mean alone, as before.
 matrices (the decomposition of up to three K, Eq. 14 against every region, a classification for
 a new region and on every tenth pose of one) — more than a 1 kHz tick. The decomposition and
 Eq. 14 run compiled (:mod:`~safe_manip.atlas_kernels`: the same numbers to rounding, tested
-against numpy's), which takes a match from ~390 to ~105 µs; the classification stays numpy. And
+against numpy's), which takes a match from ~390 to ~105 µs; a classification's decomposition
+reads the same compiled axes, its axis reading and rules stay numpy. And
 :meth:`StiffnessAtlas.submit` starts an update and :meth:`~StiffnessAtlas.advance` does it one
 slice at a time (the decomposition with the match; a mean's decomposition; each of a
 classification's three parts), in the same order and with the same result as

@@ -117,7 +117,7 @@ def invariant_axes(
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool
 ]:
     """eigenscrew._invariant_axes of a stack K (B, 6, 6), in the paper's layout: the axes'
-    values (B, 6), unit vectors (B, 6, 6, columns), translational shares |f|² (B, 6) and flags
+    values (B, 6), unit vectors (B, 6, 6, columns), translational shares ``|f|²`` (B, 6) and flags
     (B, 6), each K's translational stiffness (B,), centre of stiffness (B, 3) and symmetric part
     moved there (B, 6, 6); and False (the rest unset) if a centre is not unique."""
     B = K.shape[0]
