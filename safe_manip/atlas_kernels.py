@@ -6,14 +6,15 @@ the lines) of K and of its region's next mean and predicted K, the eigenspaces o
 screws and Eq. 14 against every region. In numpy that is ~100 calls on 6 × 6 arrays: 0.3–0.5
 ms, and up to 1 ms inside a control loop whose caches the ticks between two samples have filled
 — a tick of the 1 kHz loop spent on a part the control does not need. Here the same
-arithmetic is three compiled calls (numba, cached on disk), tens of microseconds.
+arithmetic is a few compiled calls (numba, cached on disk), tens of microseconds.
 
 The numbers are those of the numpy functions to rounding, not bit for bit: LAPACK's ``syevd``
 is called through numba's bindings rather than numpy's, and sums run in loops rather than
 BLAS. The decisions (which screws are significant, which groups, which regions match) are
 thresholds on those numbers and agree but for a sample within rounding of a threshold
-(``tests/test_atlas_kernels.py`` checks the numbers to 1e-9 and the decisions on recorded
-streams of every shipped problem). The one case the kernels leave to numpy is a K whose centre of
+(``tests/test_atlas_kernels.py`` checks the numbers to 1e-9; ``tests/test_atlas.py`` the match
+against the straightforward Eq. 14 and the atlas against a reference Algorithm 2 along shipped
+paths, exact and noisy). The one case the kernels leave to numpy is a K whose centre of
 stiffness is not unique (a translational block of rank ≤ 1, ``_centre_of_rank_one``):
 :func:`invariant_axes` then reports it and the caller decomposes in numpy.
 
@@ -35,15 +36,11 @@ from .eigenscrew import (
     _symmetric_part,
 )
 
-# The thresholds of safe_manip.eigenscrew, mirrored (tested equal there).
+# The thresholds of safe_manip.eigenscrew and safe_manip.atlas, mirrored (DEGENERATE_RTOL is
+# tested equal to its named original; the other two are literals there).
 CENTRE_FLOOR = 1e-12  # G's smallest eigenvalue over its largest below which c is not unique
 DEGENERATE_RTOL = 1e-9  # eigenvalues closer than this (relative) share an eigenspace
 SCREW_FLOOR = 1e-12  # the significance threshold's floor on the translational stiffness [N/m]
-
-
-@njit(cache=True)
-def _symmetric3_eigh(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return np.linalg.eigh(np.ascontiguousarray(G))
 
 
 @njit(cache=True)
@@ -61,7 +58,7 @@ def _centre(Ks: np.ndarray) -> tuple[np.ndarray, bool]:
     g[0] = C[2, 1] - C[1, 2]
     g[1] = C[0, 2] - C[2, 0]
     g[2] = C[1, 0] - C[0, 1]
-    w, U = _symmetric3_eigh(G)
+    w, U = np.linalg.eigh(G)
     if not w[0] > CENTRE_FLOOR * max(w[2], 1e-300):
         return np.zeros(3), False
     Ut_g = U.T @ g

@@ -311,18 +311,9 @@ def _axes(Ks: np.ndarray, length_scale: float) -> _Axes:
     )
 
 
-def _decompose(
-    Ks: np.ndarray,
-    length_scale: float,
-    center: np.ndarray,
-    translational_stiffness: float,
-    asymmetry: float,
-    invariant: bool,
-) -> Eigenscrews:
-    axes = _Axes(*(a[0] for a in _axes(Ks[None], length_scale)))
-    return _eigenscrews_of(
-        axes, length_scale, center, translational_stiffness, asymmetry, invariant
-    )
+def _axes_of(Ks: np.ndarray, length_scale: float) -> _Axes:
+    """:func:`_axes` of one weighted symmetric stiffness (6, 6)."""
+    return _Axes(*(a[0] for a in _axes(Ks[None], length_scale)))
 
 
 def _eigenscrews_of(
@@ -414,7 +405,7 @@ def eigenscrews(K: np.ndarray) -> Eigenscrews:
     K = as_matrix(K, "K", (6, 6))
     Ks, asym = _symmetric_part(K)
     k_ref = float(_translational_stiffness(Ks[None])[0])
-    return _decompose(Ks, 1.0, np.zeros(3), k_ref, asym, False)
+    return _eigenscrews_of(_axes_of(Ks, 1.0), 1.0, np.zeros(3), k_ref, asym, False)
 
 
 def centre_of_stiffness(K: np.ndarray, wrench: np.ndarray | None = None) -> np.ndarray:
@@ -553,7 +544,8 @@ def _invariant_eigenscrews(
     Ks, asym = _symmetric_part(K)
     c, Kc = _about_centres(Ks[None], K[None], wrench)
     k_ref = float(_translational_stiffness(Ks[None])[0])
-    return _decompose(Kc[0], length_scale, c[0], k_ref, asym, True), Kc[0]
+    axes = _axes_of(Kc[0], length_scale)
+    return _eigenscrews_of(axes, length_scale, c[0], k_ref, asym, True), Kc[0]
 
 
 def _about_centres(
