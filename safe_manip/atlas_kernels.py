@@ -66,23 +66,26 @@ def _centre(Ks: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 @njit(cache=True)
+def _skew(v: np.ndarray) -> np.ndarray:
+    """[v]× (3, 3), as ``pin.skew``."""
+    S = np.zeros((3, 3))
+    S[0, 1], S[0, 2], S[1, 2] = -v[2], v[1], -v[0]
+    S[1, 0], S[2, 0], S[2, 1] = v[2], -v[1], v[0]
+    return S
+
+
+@njit(cache=True)
 def _about(K: np.ndarray, c: np.ndarray, wrench: np.ndarray, has_wrench: bool) -> np.ndarray:
     """The symmetric part of K moved to the point c (spatial.shift_stiffness by −c)."""
     # X* = [[I, 0], [[o]×, I]], X⁻¹ = [[I, −[o]×], [0, I]] with o = −c.
-    S = np.zeros((3, 3))
-    S[0, 1], S[0, 2], S[1, 2] = c[2], -c[1], c[0]  # [o]× = −[c]×
-    S[1, 0], S[2, 0], S[2, 1] = -c[2], c[1], -c[0]
+    S = _skew(-c)
     X_dual = np.eye(6)
     X_dual[3:, :3] = S
     X_inv = np.eye(6)
     X_inv[:3, 3:] = -S
     Kb = X_dual @ np.ascontiguousarray(K) @ X_inv
     if has_wrench:
-        F = np.zeros((3, 3))
-        f = wrench[:3]
-        F[0, 1], F[0, 2], F[1, 2] = -f[2], f[1], -f[0]
-        F[1, 0], F[2, 0], F[2, 1] = f[2], -f[1], f[0]
-        Kb[3:, 3:] -= F @ S
+        Kb[3:, 3:] -= _skew(wrench[:3]) @ S
     return 0.5 * (Kb + Kb.T)
 
 
